@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
-import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,9 +20,11 @@ import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
 from drivers.sources import Frame, ImuSample, Rig
-from fusion.detect import Detection, DetectorOptions, TagDetector
+from fusion.dead_reckoning import DeadReckoner
+from fusion.detect import Detection, DetectorOptions
 from fusion.geometry import Pose
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
+from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 log = logging.getLogger(__name__)
 
@@ -33,9 +33,11 @@ log = logging.getLogger(__name__)
 class PipelineOptions:
     """What the chain runs: detector settings, filter options, and evaluation extras."""
 
-    # Decimate 2 with edge refinement: corners as accurate as full resolution on the simulated
-    # rig (p95 0.113 px both), ~3x faster (`seapose bench --only detect`).
-    detector: DetectorOptions = field(default_factory=lambda: DetectorOptions(quad_decimate=2.0))
+    # Decimate 3 with edge refinement: corners as accurate as decimate 2 and full resolution on
+    # the simulated rig (`seapose bench --only detect`), at about half decimate 2's cost.
+    detector: DetectorOptions = field(default_factory=lambda: DetectorOptions(quad_decimate=3.0))
+    # Search around the tags the filter predicts (fusion/tag_tracking.py).
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
     filter: object | None = None  # fusion.filter.FilterOptions; None = its defaults
     fuse: bool = True  # run the EKF (False: tags only)
     dead_reckoning: bool = False  # also run an IMU-only filter after the first fix (evaluation)
@@ -81,10 +83,10 @@ class Pipeline:
         self.calibration = calibration
         self.tagmap = tagmap
         self.options = options or PipelineOptions()
-        self.detector = TagDetector(self.options.detector)
+        self.detector = TrackingDetector(self.options.detector, tagmap, calibration.camera,
+                                         self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
-        self.imu_only = None
-        self._imu_only_started = False
+        self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)
         self.n_imu = 0
         self.n_frames = 0
         self.n_detections = 0
@@ -101,8 +103,8 @@ class Pipeline:
         self.n_imu += 1
         if self.filter is not None:
             self.filter.add_imu(sample)
-        if self.imu_only is not None:
-            self.imu_only.add_imu(sample)
+        if self.dead_reckoner is not None:
+            self.dead_reckoner.add_imu(sample)
 
     def estimate(self):
         """The fused estimate at the latest IMU time (None before the first fix or without a filter).
@@ -113,19 +115,22 @@ class Pipeline:
         return self.filter.estimate() if self.filter is not None else None
 
     def detect(self, frame: Frame) -> list[Detection]:
-        """Tags in ``frame``: a pure function of the image, so it can run ahead (``run_headless``)."""
-        return self.detector.detect(frame.gray)
+        """Tags in ``frame``, searched around the filter's prediction at its exposure when tracking."""
+        pred = None
+        if self.filter is not None and self.options.tracking.enabled:
+            # The state of the last IMU sample before the exposure: at most 10 ms old, a few pixels
+            # at 1 rad/s, well inside the search margin.
+            pred = self.filter.camera_pose_near(frame.t_ns)
+        if pred is None:
+            return self.detector.detect(frame.gray)
+        return self.detector.detect(frame.gray, *pred)
 
-    def process_frame(self, frame: Frame, detections: list[Detection] | None = None,
-                      detect_ms: float | None = None) -> FrameResult:
-        """Detect (unless ``detections`` were found ahead, see ``run_headless``), locate, fuse."""
+    def process_frame(self, frame: Frame) -> FrameResult:
+        """Detect, locate, fuse."""
         self.n_frames += 1
         t0 = time.perf_counter()
-        if detections is None:
-            detections = self.detect(frame)
+        detections = self.detect(frame)
         t1 = time.perf_counter()
-        if detect_ms is not None:
-            t0 = t1 - detect_ms / 1e3
         self.n_detections += len(detections)
         tag_pose = estimate_camera_pose(detections, self.tagmap, self.calibration.camera,
                                         sigma_px=self.options.sigma_px)
@@ -133,7 +138,8 @@ class Pipeline:
         update = None
         if self.filter is not None:
             update = self.filter.add_frame(frame.t_ns, detections, tag_pose)
-            self._start_dead_reckoning(frame, detections, tag_pose)
+            if self.options.dead_reckoning and self.dead_reckoner is None:
+                self._start_dead_reckoning()
         t3 = time.perf_counter()
         # The state at the exposure time once this frame is in: causal, available with the
         # frame's latency (from the history when the frame itself was refused).
@@ -141,9 +147,8 @@ class Pipeline:
         if fused is None and self.filter is not None:
             fused = self.filter.estimate_at(frame.t_ns)
         imu_only = None
-        if self.imu_only is not None and self._imu_only_started:
-            e = self.imu_only.estimate()
-            imu_only = e.T_world_cam if e is not None else None
+        if self.dead_reckoner is not None:
+            imu_only = self.dead_reckoner.camera_pose_near(frame.t_ns)
         result = FrameResult(
             t_ns=frame.t_ns,
             seq=frame.seq,
@@ -161,15 +166,15 @@ class Pipeline:
         return result
 
     # -- helpers ------------------------------------------------------------------------
-    def _start_dead_reckoning(self, frame: Frame, detections, tag_pose) -> None:
-        if not self.options.dead_reckoning or self._imu_only_started:
+    def _start_dead_reckoning(self) -> None:
+        """Once the filter has its first fix, integrate the IMU alone from that state."""
+        start = self.filter.latest_state()
+        if start is None:
             return
-        if self.imu_only is None:
-            self.imu_only = _make_filter(self.calibration, self.tagmap, self.options.filter)
-        # It takes fixes until it is initialised, then runs on the IMU alone.
-        self.imu_only.add_frame(frame.t_ns, detections, tag_pose)
-        # from now on it gets no frames: IMU-only dead reckoning from this fix
-        self._imu_only_started = self.imu_only.estimate() is not None
+        ext = self.calibration.extrinsics
+        self.dead_reckoner = DeadReckoner(*start, gravity=self.filter.options.noise.gravity,
+                                          T_imu_cam=ext.T_imu_cam,
+                                          time_offset_ns=int(round(ext.time_offset_s * 1e9)))
 
 
 @dataclass
@@ -192,26 +197,25 @@ def run_headless(
     out_tum: str | Path | None = None,
     report_dir: str | Path | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
-    workers: int = 1,
 ) -> HeadlessResult:
     """Run the pipeline over every event of ``rig`` as fast as possible.
 
     Returns the JSON-ready summary (counts, wall time, speed-up, timing and, when
     frames carry ground truth, the accuracy figures of ``fusion.evaluation``) and
-    the per-frame results. ``workers`` > 0 detects tags in that many threads ahead of
-    the filter (the AprilTag library releases the GIL); results are identical to
-    ``workers=0``, since detection depends only on the image.
+    the per-frame results. One thread: detection follows the filter's prediction
+    (tracking mode), so a frame cannot be searched before the filter has seen the ones
+    before it; a replay decodes images ahead on its own thread.
     """
     options = options or PipelineOptions(dead_reckoning=True)
     pipe = Pipeline(rig.calibration, rig.tagmap, options)
     frames: list[FrameResult] = []
     t_first = t_last = None
     wall0 = time.perf_counter()
-    for event, dets, det_ms in _detected_ahead(rig.events(), pipe, workers):
+    for event in rig.events():
         t_first = event.t_ns if t_first is None else min(t_first, event.t_ns)
         t_last = event.t_ns if t_last is None else max(t_last, event.t_ns)
         if isinstance(event, Frame):
-            r = pipe.process_frame(event, dets, det_ms)
+            r = pipe.process_frame(event)
             frames.append(r)
             if on_frame is not None:
                 on_frame(r)
@@ -241,48 +245,6 @@ def run_headless(
     if frames and all(f.truth is not None for f in frames):
         summary["accuracy"] = _evaluate(frames, report_dir)
     return HeadlessResult(summary=summary, frames=frames)
-
-
-def _detected_ahead(events, pipe: Pipeline, workers: int, lookahead: int = 8):
-    """Yield (event, detections | None, detect_ms | None), detecting frames in worker threads."""
-    if workers <= 0:
-        for ev in events:
-            yield ev, None, None
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    from fusion.detect import TagDetector
-
-    local = threading.local()
-
-    def detect(frame: Frame):
-        if not hasattr(local, "det"):
-            local.det = TagDetector(pipe.options.detector)  # one C detector per thread
-        t0 = time.perf_counter()
-        d = local.det.detect(frame.gray)
-        return d, (time.perf_counter() - t0) * 1e3
-
-    pending: deque = deque()
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="seapose-detect") as pool:
-        for ev in events:
-            fut = pool.submit(detect, ev) if isinstance(ev, Frame) else None
-            pending.append((ev, fut))
-            n_frames = sum(1 for _, f in pending if f is not None)
-            while pending and (n_frames > lookahead or pending[0][1] is None):
-                e, f = pending.popleft()
-                if f is None:
-                    yield e, None, None
-                else:
-                    n_frames -= 1
-                    d, ms = f.result()
-                    yield e, d, ms
-        while pending:
-            e, f = pending.popleft()
-            if f is None:
-                yield e, None, None
-            else:
-                d, ms = f.result()
-                yield e, d, ms
 
 
 def _evaluate(frames: list[FrameResult], report_dir) -> dict:

@@ -343,6 +343,13 @@ class Recording:
         self._fh.close()
 
 
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity where the OS has one, e.g. under ``taskset``)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 class ReplayRig:
     """A recording played back behind the ``drivers.sources.Rig`` interface.
 
@@ -355,8 +362,10 @@ class ReplayRig:
     loop : bool
         Start again at the end; times keep increasing (each pass is shifted by the
         recording's span plus one IMU period), so filters see a continuous clock.
-    prefetch : int
+    prefetch : int or None
         Frames decompressed ahead on a worker thread (0: none, all in the caller's thread).
+        None: 4 when this process may run on more than one CPU, else 0 (on one CPU the thread
+        only adds switching: measured 10.1x against 10.4x real time for `seapose replay`).
 
     Attributes
     ----------
@@ -369,13 +378,15 @@ class ReplayRig:
     """
 
     def __init__(self, path: str | Path, *, speed: float | None = None, loop: bool = False,
-                 prefetch: int = 4):
+                 prefetch: int | None = None):
         if speed is not None and not speed > 0:
             raise ValueError(f"speed must be > 0 or None, got {speed!r}")
         self.recording = Recording(path)
         self.path = self.recording.path
         self.speed = speed
         self.loop = loop
+        if prefetch is None:
+            prefetch = 4 if _usable_cpus() > 1 else 0
         self.prefetch = max(0, int(prefetch))
         self.calibration: Calibration = self.recording.calibration
         self.tagmap: TagMap = self.recording.tagmap

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 log = logging.getLogger(__name__)
 
@@ -133,5 +133,9 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
 @lru_cache(maxsize=512)
 def chi2_gate(dof: int, probability: float) -> float:
     """Chi-square quantile: the NIS threshold that a consistent innovation of ``dof`` passes with
-    ``probability``."""
-    return float(chi2.ppf(probability, dof))
+    ``probability``.
+
+    ``scipy.special.chdtri`` is the inverse survival function of ``scipy.stats.chi2`` (the same
+    number as ``chi2.ppf``), without importing ``scipy.stats`` (about a second at start-up).
+    """
+    return float(chdtri(dof, 1.0 - probability))

@@ -299,7 +299,7 @@ class PoseFilter:
         t = int(sample.t_ns)
         a = np.asarray(sample.accel, float).reshape(3)
         w = np.asarray(sample.gyro, float).reshape(3)
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))):
+        if not math.isfinite(a.sum() + w.sum()):  # a sum is finite only if every term is
             self._counts["imu_out_of_order"] += 1
             return
         if self._hist and t <= self._hist[-1].t_ns:
@@ -591,7 +591,8 @@ class PoseFilter:
         return (t - self._last_accept_t) * 1e-9 <= self.options.tracking_timeout_s
 
     def _state_name(self, e: _Entry) -> str:
-        sig = float(np.sqrt(np.max(np.diag(e.P)[P_SL])))
+        P = e.P
+        sig = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2]))  # the position block comes first
         if not e.x.is_finite() or sig > self.options.lost_sigma_m:
             return "lost"
         if self.options.tag_updates and self._is_tracking(e.t_ns):
@@ -636,6 +637,32 @@ class PoseFilter:
         if t > self._hist[-1].t_ns:
             return None
         return self._estimate_at_time(t)
+
+    def camera_pose_near(self, t_ns: int | None = None) -> tuple[Pose, float] | None:
+        """(``T_world_cam``, largest 1-sigma of the position in m) of the last state at or before
+        ``t_ns`` (camera clock; None: the latest), without propagating to ``t_ns`` itself.
+
+        For callers that need a pose, not a full estimate, once a frame: the state is at most one
+        IMU period (10 ms) older than asked for. None before initialisation or outside the history.
+        """
+        if not self._initialized or not self._hist:
+            return None
+        k = len(self._hist) - 1
+        if t_ns is not None:
+            k = bisect.bisect_right(self._times, int(t_ns) + self._offset_ns) - 1
+        if k < 0 or self._hist[k].x is None:
+            return None
+        e = self._hist[k]
+        P = e.P
+        return e.x.T_world_imu @ self._T_imu_cam, math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
+
+    def latest_state(self) -> tuple[int, NominalState, np.ndarray, np.ndarray] | None:
+        """(IMU time ns, nominal state, accel, gyro) of the latest IMU sample; None before
+        initialisation (what ``fusion.dead_reckoning.DeadReckoner`` starts from)."""
+        if not self._initialized or not self._hist or self._hist[-1].x is None:
+            return None
+        e = self._hist[-1]
+        return e.t_ns, e.x, e.accel, e.gyro
 
     def estimate(self) -> FusedEstimate | None:
         """The fused state at the latest IMU time; None before initialisation."""

@@ -16,6 +16,7 @@ Small hand-written numpy: these run in the EKF's inner loop, where scipy's
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,20 +41,26 @@ __all__ = [
 
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]x, the (3, 3) cross-product matrix: ``skew(a) @ b == cross(a, b)``."""
-    x, y, z = v
+    x, y, z = np.asarray(v, dtype=float).tolist()
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def exp_so3(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vector (3,) rad -> rotation matrix (3, 3)."""
-    theta = float(np.linalg.norm(rotvec))
-    K = skew(rotvec)
-    if theta < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return (
-        np.eye(3)
-        + (np.sin(theta) / theta) * K
-        + ((1.0 - np.cos(theta)) / theta**2) * K @ K
+    x, y, z = np.asarray(rotvec, dtype=float).tolist()
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-16:
+        a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    return np.array(
+        [
+            [1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
+            [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x],
+            [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)],
+        ]
     )
 
 
@@ -90,7 +97,11 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Unit wxyz quaternion -> rotation matrix (3, 3)."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    # On Python floats: called several times per IMU sample, where numpy scalars cost more
+    # than the arithmetic.
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

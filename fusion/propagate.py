@@ -1,23 +1,28 @@
-"""IMU propagation of the error-state EKF: nominal kinematics and the error-state covariance."""
+"""IMU propagation of the error-state EKF: nominal kinematics and the error-state covariance.
+
+This runs at 100 Hz and again for every sample re-propagated after a late frame (about four
+per frame), so it is written for speed: the 3-vector and quaternion arithmetic on Python
+floats (a numpy call on a 3-vector costs more than the arithmetic), the Jacobian filled into
+a copied template, the noise added to the diagonal in one step. The maths is the same as the
+plain formulation (Sola 2017), and ``tests/fusion/test_ekf_core.py`` checks the Jacobian
+against finite differences.
+"""
 
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
-from fusion.geometry import exp_so3, quat_from_rotvec, quat_mul, quat_normalize, skew
+from fusion.geometry import exp_so3, skew
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
 _I3 = np.eye(3)
-
-
-def gravity_world(noise: ImuNoise) -> np.ndarray:
-    """Gravity acceleration in world (z up), m/s^2: ``[0, 0, -g]``."""
-    return np.array([0.0, 0.0, -noise.gravity])
+_F_TEMPLATE = np.eye(DIM)
 
 
 def propagate(
@@ -52,34 +57,76 @@ def propagate(
     eq. 260, error-state Jacobian eq. 269-270 (right/local attitude error), noise
     impulses eq. 271 (``V_i = sigma_a^2 dt I`` from the densities).
     """
-    R = x.R_world_imu
-    a_imu = np.asarray(accel, float) - x.accel_bias
-    w_imu = np.asarray(gyro, float) - x.gyro_bias
-    # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
-    # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
-    E_half = exp_so3(0.5 * w_imu * dt)
-    R_mid = R @ E_half
-    acc_world = R_mid @ a_imu + gravity_world(noise)
-    p = x.p_world_imu + x.v_world * dt + 0.5 * acc_world * dt * dt
-    v = x.v_world + acc_world * dt
-    q = quat_normalize(quat_mul(x.q_world_imu_wxyz, quat_from_rotvec(w_imu * dt)))
-    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias)
+    x_new, R, E_half, R_mid, a_imu, w_imu = _kinematics(x, accel, gyro, dt, noise.gravity)
 
-    F = np.eye(DIM)
+    F = _F_TEMPLATE.copy()
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     F[P_SL, V_SL] = _I3 * dt
-    F[P_SL, TH_SL] = -0.5 * RA_th * dt * dt
-    F[P_SL, BA_SL] = -0.5 * R_mid * dt * dt
-    F[V_SL, TH_SL] = -RA_th * dt
-    F[V_SL, BA_SL] = -R_mid * dt
-    F[V_SL, BG_SL] = 0.5 * RA * dt * dt  # through R_mid
-    F[TH_SL, TH_SL] = exp_so3(w_imu * dt).T
-    F[TH_SL, BG_SL] = -(_I3 - 0.5 * skew(w_imu * dt)) * dt  # right Jacobian, first order
+    F[P_SL, TH_SL] = (-0.5 * dt * dt) * RA_th
+    F[P_SL, BA_SL] = (-0.5 * dt * dt) * R_mid
+    F[V_SL, TH_SL] = -dt * RA_th
+    F[V_SL, BA_SL] = -dt * R_mid
+    F[V_SL, BG_SL] = (0.5 * dt * dt) * RA  # through R_mid
+    F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
+    F[TH_SL, BG_SL] = (skew(w_imu) * (0.5 * dt) - _I3) * dt  # -(right Jacobian, first order) dt
     P_new = F @ P @ F.T
-    idx = np.arange(3)
-    P_new[V_SL, V_SL][idx, idx] += noise.accel_noise_density**2 * dt
-    P_new[TH_SL, TH_SL][idx, idx] += noise.gyro_noise_density**2 * dt
-    P_new[BG_SL, BG_SL][idx, idx] += noise.gyro_bias_random_walk**2 * dt
-    P_new[BA_SL, BA_SL][idx, idx] += noise.accel_bias_random_walk**2 * dt
-    return x_new, 0.5 * (P_new + P_new.T)
+    P_new = (P_new + P_new.T) * 0.5
+    P_new.ravel()[::DIM + 1] += _noise_diagonal(noise) * dt
+    return x_new, P_new
+
+
+def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float,
+                      gravity: float) -> NominalState:
+    """The nominal state of ``propagate`` alone, for a dead reckoner that needs no covariance."""
+    return _kinematics(x, accel, gyro, dt, gravity)[0]
+
+
+def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu), the
+    intermediates the Jacobian reuses."""
+    a_imu = np.asarray(accel, float) - x.accel_bias
+    w_imu = np.asarray(gyro, float) - x.gyro_bias
+    wx, wy, wz = w_imu.tolist()
+    R = x.R_world_imu
+    # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
+    # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
+    E_half = exp_so3((0.5 * dt) * w_imu)
+    R_mid = R @ E_half
+    acc_world = R_mid @ a_imu
+    acc_world[2] -= gravity
+    p = x.p_world_imu + x.v_world * dt + (0.5 * dt * dt) * acc_world
+    v = x.v_world + acc_world * dt
+
+    # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
+    rx, ry, rz = wx * dt, wy * dt, wz * dt
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if th < 1e-12:
+        dw, s = 1.0, 0.5
+    else:
+        dw, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
+    dx, dy, dz = s * rx, s * ry, s * rz
+    qw, qx, qy, qz = x.q_world_imu_wxyz.tolist()
+    nw = qw * dw - qx * dx - qy * dy - qz * dz
+    nx = qw * dx + qx * dw + qy * dz - qz * dy
+    ny = qw * dy - qx * dz + qy * dw + qz * dx
+    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    n = -n if nw < 0 else n
+    q = np.array([nw / n, nx / n, ny / n, nz / n])
+    return NominalState(p, v, q, x.gyro_bias, x.accel_bias), R, E_half, R_mid, a_imu, w_imu
+
+
+
+def _noise_diagonal(noise: ImuNoise) -> np.ndarray:
+    """Diagonal (15,) of the continuous-time process noise: white noise on v and theta, random walks
+    on the biases (the same for every step, so kept on the noise object)."""
+    d = noise.__dict__.get("_diag")
+    if d is None:
+        d = np.zeros(DIM)
+        d[V_SL] = noise.accel_noise_density**2
+        d[TH_SL] = noise.gyro_noise_density**2
+        d[BG_SL] = noise.gyro_bias_random_walk**2
+        d[BA_SL] = noise.accel_bias_random_walk**2
+        object.__setattr__(noise, "_diag", d)  # ImuNoise is frozen; this is a cache, not a field
+    return d

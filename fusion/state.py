@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,11 +55,9 @@ class NominalState:
         return Pose(self.R_world_imu, self.p_world_imu.copy())
 
     def is_finite(self) -> bool:
-        return bool(
-            np.all(np.isfinite(self.p_world_imu)) and np.all(np.isfinite(self.v_world))
-            and np.all(np.isfinite(self.q_world_imu_wxyz)) and np.all(np.isfinite(self.gyro_bias))
-            and np.all(np.isfinite(self.accel_bias))
-        )
+        # A sum is finite only if every term is (checked for every frame: one reduction, not five).
+        return math.isfinite(self.p_world_imu.sum() + self.v_world.sum() + self.q_world_imu_wxyz.sum()
+                             + self.gyro_bias.sum() + self.accel_bias.sum())
 
     @staticmethod
     def from_pose(T_world_imu: Pose, v_world=None, gyro_bias=None, accel_bias=None) -> NominalState:

@@ -1,8 +1,9 @@
-"""The shared pipeline over a simulated rig: tag pose within 2 cm, detection ahead changes nothing."""
+"""The shared pipeline over a simulated rig: tag pose within 2 cm; tracking finds what whole frames do."""
 
 import numpy as np
 
-from app.pipeline import run_headless
+from app.pipeline import PipelineOptions, run_headless
+from fusion.tag_tracking import TrackingOptions
 
 
 class _Frozen:
@@ -18,7 +19,7 @@ class _Frozen:
 
 def test_tag_pose_within_2cm_and_fused_tracks(sim_rig):
     rig = _Frozen(sim_rig("tank", seed=4, duration_s=6.0))
-    res = run_headless(rig, workers=0)
+    res = run_headless(rig)
     errs = [np.linalg.norm(f.tag_pose.T_world_cam.t - f.truth.t) for f in res.frames if f.tag_pose]
     assert len(errs) > 0.8 * len(res.frames)
     assert max(errs) < 0.02
@@ -29,17 +30,29 @@ def test_tag_pose_within_2cm_and_fused_tracks(sim_rig):
     assert s["frames"] == len(res.frames) and s["imu_samples"] > 3 * s["frames"]
 
 
-def test_detection_ahead_gives_identical_results(sim_rig):
-    rig = _Frozen(sim_rig("tank", seed=5, duration_s=3.0))
-    a = run_headless(rig, workers=0)
-    b = run_headless(rig, workers=2)
-    assert [f.t_ns for f in a.frames] == [f.t_ns for f in b.frames]
-    for fa, fb in zip(a.frames, b.frames, strict=True):
-        assert [d.id for d in fa.detections] == [d.id for d in fb.detections]
-        if fa.fused_T_world_cam is None:
-            assert fb.fused_T_world_cam is None
+def test_tracking_mode_matches_whole_frames_and_repeats(sim_rig):
+    rig = _Frozen(sim_rig("tank", seed=5, duration_s=4.0))
+    tracked = run_headless(rig)
+    whole = run_headless(rig, options=PipelineOptions(dead_reckoning=True,
+                                                      tracking=TrackingOptions(enabled=False)))
+    assert [f.t_ns for f in tracked.frames] == [f.t_ns for f in whole.frames]
+    same = compared = 0
+    for ft, fw in zip(tracked.frames, whole.frames, strict=True):
+        a, b = {d.id: d for d in ft.detections}, {d.id: d for d in fw.detections}
+        same += set(a) == set(b)
+        for k in set(a) & set(b):
+            assert np.abs(a[k].corners_px - b[k].corners_px).max() < 0.3
+            compared += 1
+    assert same >= 0.95 * len(tracked.frames) and compared > 100
+    ta, wa = (r.summary["accuracy"]["whole_run"]["fused"]["position_rmse_m"] for r in (tracked, whole))
+    assert ta < 1.2 * wa + 1e-3
+    again = run_headless(rig)
+    for f1, f2 in zip(tracked.frames, again.frames, strict=True):
+        assert [d.id for d in f1.detections] == [d.id for d in f2.detections]
+        if f1.fused_T_world_cam is None:
+            assert f2.fused_T_world_cam is None
         else:
-            assert np.array_equal(fa.fused_T_world_cam.t, fb.fused_T_world_cam.t)
+            assert np.array_equal(f1.fused_T_world_cam.t, f2.fused_T_world_cam.t)
 
 
 def test_tum_output(sim_rig, tmp_path):

@@ -1,0 +1,72 @@
+"""IMU-only dead reckoning from one fix: the evaluation's baseline for what the tags add.
+
+It starts from the fused filter's state just after its first fix (the same initialisation:
+tag pose plus gravity alignment) and then integrates the IMU alone with the filter's own
+kinematics (``fusion.propagate``), nominal state only: nothing ever updates it, so a
+covariance would only cost time.
+"""
+
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+from fusion.geometry import Pose
+from fusion.propagate import propagate_nominal
+from fusion.state import NominalState
+
+
+class DeadReckoner:
+    """Integrates IMU samples from one state; poses are looked up at frame times.
+
+    Parameters
+    ----------
+    t_ns : int
+        IMU time of ``x``.
+    x : NominalState
+    accel, gyro : numpy.ndarray (3,)
+        The IMU readings at ``t_ns`` (each step integrates the mean of its two ends, as the filter).
+    gravity : float
+        m/s^2.
+    T_imu_cam : Pose
+    time_offset_ns : int
+        ``t_imu = t_cam + offset``.
+    history_s : float
+        How far back ``camera_pose_near`` can look.
+    """
+
+    def __init__(self, t_ns: int, x: NominalState, accel, gyro, gravity: float, T_imu_cam: Pose,
+                 time_offset_ns: int = 0, history_s: float = 1.0):
+        self._gravity = gravity
+        self._T_imu_cam = T_imu_cam
+        self._offset_ns = int(time_offset_ns)
+        self._keep_ns = int(history_s * 1e9)
+        self._last = (int(t_ns), x, np.asarray(accel, float), np.asarray(gyro, float))
+        self._times: list[int] = [int(t_ns)]
+        self._states: list[NominalState] = [x]
+
+    def add_imu(self, sample) -> None:
+        """Advance to ``sample`` (``t_ns``, ``accel``, ``gyro``); older or non-finite samples are ignored."""
+        t = int(sample.t_ns)
+        a = np.asarray(sample.accel, float)
+        w = np.asarray(sample.gyro, float)
+        t0, x0, a0, w0 = self._last
+        if t <= t0 or not np.isfinite(a.sum() + w.sum()):
+            return
+        x = propagate_nominal(x0, 0.5 * (a0 + a), 0.5 * (w0 + w), (t - t0) * 1e-9, self._gravity)
+        self._last = (t, x, a, w)
+        self._times.append(t)
+        self._states.append(x)
+        if t - self._times[0] > 2 * self._keep_ns:  # trim in batches, not at every sample
+            k = bisect.bisect_left(self._times, t - self._keep_ns)
+            del self._times[:k]
+            del self._states[:k]
+
+    def camera_pose_near(self, t_ns: int) -> Pose | None:
+        """``T_world_cam`` of the last state at or before ``t_ns`` (camera clock); None if older
+        than the history."""
+        k = bisect.bisect_right(self._times, int(t_ns) + self._offset_ns) - 1
+        if k < 0:
+            return None
+        return self._states[k].T_world_imu @ self._T_imu_cam

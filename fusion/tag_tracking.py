@@ -1,0 +1,156 @@
+"""Tracking-mode detection: search where the filter predicts the tags, the whole frame now and then.
+
+Most of the AprilTag detector's time goes into segmenting the whole image into candidate
+quads (at 640x480 on the simulated tank, 3.7 ms a frame at decimate 2, of which a flat grey
+frame costs 0.4 ms). Once the filter knows the camera pose, every mapped tag's image position
+is predicted to a few pixels, so the detector runs on small regions around the predictions
+instead, with the same settings (a region is a crop, not a resample: its corners are the
+whole frame's). The whole frame is searched whenever the prediction cannot be trusted: no
+estimate yet, an uncertain one, no mapped tag predicted in view (an outage: a tag may come
+back anywhere), a predicted tag not found in the last search, and every ``full_every`` frames
+regardless, so a prediction that is wrong in a way the covariance does not show is caught.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calibration_store.schema import CameraCalibration, TagMap
+from fusion.detect import Detection, DetectorOptions, TagDetector
+from fusion.geometry import Pose
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """When to trust the prediction, and how much room to leave around it.
+
+    Attributes
+    ----------
+    enabled : bool
+        False: every frame is searched whole (detection is then a function of the image alone).
+    full_every : int
+        A whole-frame search at least every this many frames.
+    max_sigma_m : float
+        The prediction is used only while the largest 1-sigma of the camera position is below
+        this, m.
+    margin_frac, margin_px : float, int
+        A region extends the predicted tag's bounding box by ``max(margin_px, margin_frac *
+        its larger side)`` on every side.
+    max_area_frac : float
+        Regions covering more than this fraction of the frame: search the whole frame instead.
+    """
+
+    enabled: bool = True
+    full_every: int = 30
+    max_sigma_m: float = 0.05
+    margin_frac: float = 0.25
+    margin_px: int = 12
+    max_area_frac: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.full_every < 1:
+            raise ValueError(f"TrackingOptions.full_every must be >= 1, got {self.full_every}")
+        if not (self.max_sigma_m > 0 and self.margin_frac >= 0 and self.margin_px >= 0
+                and 0 < self.max_area_frac <= 1):
+            raise ValueError("TrackingOptions: max_sigma_m > 0, margins >= 0, 0 < max_area_frac <= 1")
+
+
+@dataclass
+class TrackingStats:
+    frames: int = 0
+    full: int = 0
+    regions: int = 0
+
+    def to_dict(self) -> dict:
+        return {"frames": self.frames, "full_frames": self.full, "regions": self.regions}
+
+
+class TrackingDetector:
+    """Detections of one frame, searched where the predicted camera pose says the tags are.
+
+    Parameters
+    ----------
+    options : DetectorOptions
+        Detector settings, the same for regions and whole frames.
+    tagmap, camera : the map and the intrinsics the predictions are made with.
+    tracking : TrackingOptions
+    """
+
+    def __init__(self, options: DetectorOptions, tagmap: TagMap, camera: CameraCalibration,
+                 tracking: TrackingOptions | None = None):
+        self.tracking = tracking or TrackingOptions()
+        self.detector = TagDetector(options)
+        self.camera = camera
+        self._corners = (np.concatenate([t.corners_world() for t in tagmap.tags])
+                         if tagmap.tags else np.zeros((0, 3)))
+        self._since_full = 0
+        self._missed = False
+        self.stats = TrackingStats()
+
+    def detect(self, gray: np.ndarray, T_world_cam: Pose | None = None,
+               sigma_position_m: float | None = None) -> list[Detection]:
+        """Tags in ``gray``, sorted by id.
+
+        ``T_world_cam`` is the predicted camera pose at the frame's exposure and
+        ``sigma_position_m`` the largest 1-sigma of its position (None: no prediction).
+        """
+        self.stats.frames += 1
+        t = self.tracking
+        rois = None
+        trusted = (t.enabled and T_world_cam is not None and sigma_position_m is not None
+                   and sigma_position_m < t.max_sigma_m and not self._missed
+                   and self._since_full + 1 < t.full_every and len(self._corners) > 0)
+        if trusted:
+            rois = self._regions(gray.shape, T_world_cam)
+        if not rois:
+            self.stats.full += 1
+            self._since_full = 0
+            self._missed = False
+            return self.detector.detect(gray)
+        self._since_full += 1
+        found: dict[int, Detection] = {}
+        for x0, y0, x1, y1 in rois:
+            self.stats.regions += 1
+            off = np.array([x0, y0], dtype=float)
+            for d in self.detector.detect(gray[y0:y1, x0:x1]):
+                det = Detection(d.id, d.corners_px + off, d.center_px + off, d.hamming, d.decision_margin)
+                if d.id not in found or det.decision_margin > found[d.id].decision_margin:
+                    found[d.id] = det
+        # A tag predicted in view that was not found: search all of the next frame.
+        self._missed = len(found) < len(rois)
+        return [found[k] for k in sorted(found)]
+
+    def _regions(self, shape, T_world_cam: Pose) -> list[tuple[int, int, int, int]] | None:
+        """One box (x0, y0, x1, y1) per mapped tag predicted wholly in view; None: search the whole
+        frame. Boxes may overlap (a tag found twice is kept once): merging them into their union
+        was measured to search half the frame on the tank run."""
+        h, w = shape[:2]
+        t = self.tracking
+        T_cam_world = T_world_cam.inverse()
+        p_cam = T_cam_world.apply(self._corners).reshape(-1, 4, 3)
+        in_front = np.all(p_cam[:, :, 2] > 0.05, axis=1)
+        if not np.any(in_front):
+            return None
+        corners = self._corners.reshape(-1, 4, 3)[in_front].reshape(-1, 3)
+        rvec = cv2.Rodrigues(T_cam_world.R)[0]
+        uv, _ = cv2.projectPoints(corners, rvec, T_cam_world.t, self.camera.K, self.camera.dist)
+        uv = uv.reshape(-1, 4, 2)
+        lo, hi = uv.min(axis=1), uv.max(axis=1)  # (T, 2) bounding boxes
+        b = self.detector.options.min_border_px
+        # A tag cut by the frame's edge would be dropped by the detector: no region for it.
+        inside = np.all(lo >= b, axis=1) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
+        if not np.any(inside):
+            return None  # nothing predicted in view: a tag may come back anywhere
+        lo, hi = lo[inside], hi[inside]
+        m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1))[:, None]
+        x0y0 = np.maximum(np.floor(lo - m), 0).astype(int)
+        x1y1 = np.minimum(np.ceil(hi + m) + 1, [w, h]).astype(int)
+        if np.prod(x1y1 - x0y0, axis=1).sum() > t.max_area_frac * w * h:
+            return None
+        return [(x0, y0, x1, y1) for (x0, y0), (x1, y1) in zip(x0y0.tolist(), x1y1.tolist(), strict=True)]
