@@ -23,7 +23,7 @@ import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
 from fusion.detect import Detection
-from fusion.geometry import Pose, exp_so3
+from fusion.geometry import Pose, exp_so3, skew
 
 log = logging.getLogger(__name__)
 
@@ -94,25 +94,27 @@ def _covariance(obj, rvec, tvec, camera: CameraCalibration, sigma_px: float) -> 
         cov_rt = sigma_px**2 * np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
         return np.eye(6) * 1e6
-    # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam numerically:
-    # a small-step Jacobian is exact enough here and keeps the algebra out of the way.
-    def to_state(x):
-        R_cw = cv2.Rodrigues(x[:3])[0]
-        return R_cw, -R_cw.T @ x[3:]
-
-    x0 = np.concatenate([rvec.ravel(), tvec.ravel()])
-    R0, p0 = to_state(x0)
+    # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam. With the left
+    # Jacobian Jl of SO(3), R_cw(r + dr) = exp(Jl dr) R_cw(r), so R_world_cam gains exp(-Jl dr) on
+    # the right (dtheta = -Jl dr) and p_world_cam = -R_cw^T t moves by -R_wc [t]x Jl dr - R_wc dt.
+    r = rvec.ravel()
+    R_wc = cv2.Rodrigues(r)[0].T
+    Jl = _left_jacobian(r)
     A = np.zeros((6, 6))
-    eps = 1e-6
-    for i in range(6):
-        dx = np.zeros(6)
-        dx[i] = eps
-        R1, p1 = to_state(x0 + dx)
-        # R_world_cam = R_cw^T; right perturbation: R0^T-based error in cam frame
-        dR = (R0 @ R1.T)  # = R_wc0^T R_wc1
-        A[:3, i] = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / (2 * eps)
-        A[3:, i] = (p1 - p0) / eps
+    A[:3, :3] = -Jl
+    A[3:, :3] = -R_wc @ skew(tvec.ravel()) @ Jl
+    A[3:, 3:] = -R_wc
     return A @ cov_rt @ A.T
+
+
+def _left_jacobian(r: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3) at rotation vector ``r``: ``Exp(r + dr) ~ Exp(Jl dr) Exp(r)``."""
+    theta = float(np.linalg.norm(r))
+    K = skew(r)
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * K
+    return (np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * K
+            + (theta - np.sin(theta)) / theta**3 * (K @ K))
 
 
 def estimate_camera_pose(

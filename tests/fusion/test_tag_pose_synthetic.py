@@ -75,3 +75,29 @@ def test_unknown_tags_ignored():
     res = estimate_camera_pose([*dets, stray], tm, cam)
     assert res.tag_ids == (0, 1)
     assert estimate_camera_pose([stray], tm, cam) is None
+
+
+def test_covariance_mapping_matches_finite_differences():
+    """The analytic (rvec, tvec) -> (dtheta_cam, p_world_cam) Jacobian against small steps."""
+    from fusion.tag_pose import _covariance
+
+    cam, tm = CameraCalibration(), floor_map()
+    obj = np.concatenate([t.corners_world() for t in tm.tags])
+    oblique = Pose(rpy_to_rotmat(2.5, -0.4, 1.0), np.array([0.1, -2, 1]))
+    for T_world_cam in (looking_down(0.2, 0.2, 1.5), oblique):
+        T = T_world_cam.inverse()
+        rvec, tvec = cv2.Rodrigues(T.R)[0], T.t.reshape(3, 1)
+        _, J = cv2.projectPoints(obj, rvec, tvec, cam.K, cam.dist)
+        cov_rt = 0.25 * np.linalg.inv(J[:, :6].T @ J[:, :6])
+        x0 = np.concatenate([rvec.ravel(), tvec.ravel()])
+        A = np.zeros((6, 6))
+        for i in range(6):
+            dx = np.zeros(6)
+            dx[i] = 1e-6
+            R0, R1 = cv2.Rodrigues(x0[:3])[0], cv2.Rodrigues(x0[:3] + dx[:3])[0]
+            dR = R0 @ R1.T  # R_world_cam0^T R_world_cam1
+            A[:3, i] = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2e-6
+            A[3:, i] = (-R1.T @ (x0[3:] + dx[3:]) + R0.T @ x0[3:]) / 1e-6
+        ref = A @ cov_rt @ A.T
+        got = _covariance(obj, rvec, tvec, cam, 0.5)
+        assert np.abs(got - ref).max() < 1e-4 * np.abs(ref).max()
