@@ -118,9 +118,7 @@ class Pipeline:
         """Tags in ``frame``, searched around the filter's prediction at its exposure when tracking."""
         pred = None
         if self.filter is not None and self.options.tracking.enabled:
-            # The state of the last IMU sample before the exposure: at most 10 ms old, a few pixels
-            # at 1 rad/s, well inside the search margin.
-            pred = self.filter.camera_pose_near(frame.t_ns)
+            pred = self.filter.predict_camera(frame.t_ns)
         if pred is None:
             return self.detector.detect(frame.gray)
         return self.detector.detect(frame.gray, *pred)

@@ -22,7 +22,7 @@ from calibration_store.schema import CameraCalibration, Extrinsics, TagMap
 from fusion.ekf import ekf_update
 from fusion.geometry import Pose, skew
 from fusion.noise import ImuNoise
-from fusion.propagate import propagate
+from fusion.propagate import propagate, propagate_nominal
 from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
 from fusion.update_attitude import YawOffsetEstimator, attitude_update
 from fusion.update_tags import CornerNoise, TagUpdate, corner_observations, tag_corner_update, tag_pose_update
@@ -638,23 +638,35 @@ class PoseFilter:
             return None
         return self._estimate_at_time(t)
 
-    def camera_pose_near(self, t_ns: int | None = None) -> tuple[Pose, float] | None:
-        """(``T_world_cam``, largest 1-sigma of the position in m) of the last state at or before
-        ``t_ns`` (camera clock; None: the latest), without propagating to ``t_ns`` itself.
+    def predict_camera(self, t_ns: int) -> tuple[Pose, float] | None:
+        """(``T_world_cam`` at ``t_ns`` (camera clock), largest 1-sigma of the position in m): where
+        to look for the tags of a frame exposed then.
 
-        For callers that need a pose, not a full estimate, once a frame: the state is at most one
-        IMU period (10 ms) older than asked for. None before initialisation or outside the history.
+        The nominal state alone is propagated from the last IMU sample before ``t_ns`` (the sigma is
+        that sample's): the cheap prediction a search needs once a frame. None before
+        initialisation, before the history, or more than ``max_imu_gap_s`` past the last sample.
         """
-        if not self._initialized or not self._hist:
+        if not self._initialized:
             return None
-        k = len(self._hist) - 1
-        if t_ns is not None:
-            k = bisect.bisect_right(self._times, int(t_ns) + self._offset_ns) - 1
+        t = int(t_ns) + self._offset_ns
+        k = bisect.bisect_right(self._times, t) - 1
         if k < 0 or self._hist[k].x is None:
             return None
-        e = self._hist[k]
-        P = e.P
-        return e.x.T_world_imu @ self._T_imu_cam, math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
+        prev = self._hist[k]
+        x = prev.x
+        if t > prev.t_ns:
+            if k + 1 < len(self._hist):
+                nxt = self._hist[k + 1]
+                a = (t - prev.t_ns) / (nxt.t_ns - prev.t_ns)
+                accel, gyro = (1 - a) * prev.accel + a * nxt.accel, (1 - a) * prev.gyro + a * nxt.gyro
+            elif (t - prev.t_ns) * 1e-9 <= self.options.max_imu_gap_s:
+                accel, gyro = prev.accel, prev.gyro
+            else:
+                return None
+            x = propagate_nominal(x, 0.5 * (prev.accel + accel), 0.5 * (prev.gyro + gyro),
+                                  (t - prev.t_ns) * 1e-9, self.options.noise.gravity)
+        P = prev.P
+        return x.T_world_imu @ self._T_imu_cam, math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
 
     def latest_state(self) -> tuple[int, NominalState, np.ndarray, np.ndarray] | None:
         """(IMU time ns, nominal state, accel, gyro) of the latest IMU sample; None before

@@ -80,20 +80,17 @@ def _correspondences(
     return np.concatenate(obj), np.concatenate(img), tuple(ids)
 
 
-def _reproj_rms(obj, img, rvec, tvec, camera: CameraCalibration) -> float:
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
-    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
-
-
-def _covariance(obj, rvec, tvec, camera: CameraCalibration, sigma_px: float) -> np.ndarray:
-    """Covariance of [dtheta (cam frame), p_world_cam] from the reprojection Jacobian."""
-    _, J = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
+def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float) -> tuple[float, np.ndarray]:
+    """(reprojection RMS px, covariance of [dtheta (cam frame), p_world_cam] from the reprojection
+    Jacobian), from one projection."""
+    proj, J = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
     J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
     JtJ = J.T @ J
     try:
         cov_rt = sigma_px**2 * np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
-        return np.eye(6) * 1e6
+        return rms, np.eye(6) * 1e6
     # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam. With the left
     # Jacobian Jl of SO(3), R_cw(r + dr) = exp(Jl dr) R_cw(r), so R_world_cam gains exp(-Jl dr) on
     # the right (dtheta = -Jl dr) and p_world_cam = -R_cw^T t moves by -R_wc [t]x Jl dr - R_wc dt.
@@ -104,7 +101,7 @@ def _covariance(obj, rvec, tvec, camera: CameraCalibration, sigma_px: float) -> 
     A[:3, :3] = -Jl
     A[3:, :3] = -R_wc @ skew(tvec.ravel()) @ Jl
     A[3:, 3:] = -R_wc
-    return A @ cov_rt @ A.T
+    return rms, A @ cov_rt @ A.T
 
 
 def _left_jacobian(r: np.ndarray) -> np.ndarray:
@@ -157,14 +154,9 @@ def estimate_camera_pose(
     t_cw = tvec.ravel()
     if np.all((R_cw @ obj.T)[2] + t_cw[2] <= 0):
         return None  # every point behind the camera: a degenerate solution
-    T_world_cam = Pose(R_cw, t_cw).inverse()
-    return TagPoseResult(
-        T_world_cam=T_world_cam,
-        tag_ids=ids,
-        reproj_rms_px=_reproj_rms(obj, img, rvec, tvec, camera),
-        cov_cam=_covariance(obj, rvec, tvec, camera, sigma_px),
-        ambiguity=ambiguity,
-    )
+    rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px)
+    return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
+                         cov_cam=cov, ambiguity=ambiguity)
 
 
 def perturb(pose: Pose, dtheta: np.ndarray, dp: np.ndarray) -> Pose:

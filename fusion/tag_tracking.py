@@ -40,8 +40,9 @@ class TrackingOptions:
         The prediction is used only while the largest 1-sigma of the camera position is below
         this, m.
     margin_frac, margin_px : float, int
-        A region extends the predicted tag's bounding box by ``max(margin_px, margin_frac *
-        its larger side)`` on every side.
+        A region extends the predicted tag's bounding box by ``margin_px + margin_frac * its
+        larger side`` on every side: 15 px for a 45 px tag, where a tracked prediction is off by
+        about a pixel, and the detector still sees the tag's white surround.
     max_area_frac : float
         Regions covering more than this fraction of the frame: search the whole frame instead.
     """
@@ -49,8 +50,8 @@ class TrackingOptions:
     enabled: bool = True
     full_every: int = 30
     max_sigma_m: float = 0.05
-    margin_frac: float = 0.25
-    margin_px: int = 12
+    margin_frac: float = 0.15
+    margin_px: int = 8
     max_area_frac: float = 0.5
 
     def __post_init__(self) -> None:

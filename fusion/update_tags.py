@@ -21,6 +21,7 @@ from calibration_store.schema import CameraCalibration, TagMap
 from fusion.ekf import chi2_gate, ekf_update
 from fusion.geometry import Pose, log_so3, skew
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
+from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +42,7 @@ class CornerNoise:
 
 @dataclass(frozen=True)
 class CornerObservations:
-    """Corners of the mapped tags in one frame.
+    """Corners of the mapped tags in one frame: four per tag (TL, TR, BR, BL), tag after tag.
 
     Attributes
     ----------
@@ -60,29 +61,24 @@ class CornerObservations:
     def n(self) -> int:
         return int(self.obj_world.shape[0])
 
-    def subset(self, mask: np.ndarray) -> CornerObservations:
-        return CornerObservations(self.obj_world[mask], self.img_px[mask], self.normal_world[mask],
-                                  self.tag_ids[mask])
 
 
 def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservations:
     """Match detections (``.id``, ``.corners_px`` (4, 2) TL,TR,BR,BL) to the tag map; unknown ids dropped."""
-    tags = tagmap.by_id()
+    geometry = tag_geometry(tagmap)
     obj, img, nrm, ids = [], [], [], []
-    seen = set()
     for d in detections:
-        tag = tags.get(int(d.id))
-        if tag is None or d.id in seen:
+        g = geometry.get(int(d.id))
+        if g is None or int(d.id) in ids:
             continue
-        seen.add(d.id)
-        obj.append(tag.corners_world())
+        ids.append(int(d.id))
+        obj.append(g[0])
+        nrm.append(g[1])
         img.append(np.asarray(d.corners_px, float).reshape(4, 2))
-        nrm.append(np.repeat(tag.T_world_tag.R[:, 2][None, :], 4, axis=0))
-        ids.append(np.full(4, int(d.id)))
     if not obj:
         return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, int))
     return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm),
-                              np.concatenate(ids))
+                              np.repeat(np.array(ids), 4))
 
 
 def predict_corners(
@@ -180,54 +176,54 @@ def tag_corner_update(
     if obs.n == 0:
         return TagUpdate(False, "no_corners", x, P)
     uv, H, p_cam = predict_corners(x, T_imu_cam, camera, obs.obj_world)
+    n_all = obs.n // 4  # corners come in fours, tag after tag
     # A tag counts only if all its corners are well in front of the camera.
-    front = p_cam[:, 2] > 0.05
-    ids = obs.tag_ids
-    keep = ~np.isin(ids, ids[~front])
+    keep = np.all(p_cam[:, 2].reshape(n_all, 4) > 0.05, axis=1)  # (T,) per tag
     if not np.any(keep):
         return TagUpdate(False, "behind_camera", x, P)
     sig = corner_sigmas(x, T_imu_cam, obs, p_cam, noise)
     r_all = (obs.img_px - uv).reshape(-1)
-    # Per-tag gate: each tag's 8 x 8 innovation covariance, solved in one batch.
-    tids = np.unique(ids[keep])
-    csel = np.array([np.flatnonzero(ids == t) for t in tids])  # (T, 4) corners of each tag
-    sel = np.stack([2 * csel, 2 * csel + 1], axis=-1).reshape(len(tids), -1)  # (T, 8) rows u, v
-    Hb = H[sel]  # (T, 8, 15)
+    # Per-tag gate: each tag's 8 x 8 innovation covariance (rows u, v of its 4 corners), in one batch.
+    front = np.flatnonzero(keep)
+    Hb = H.reshape(n_all, 8, DIM)[front]
     Sb = Hb @ P @ Hb.transpose(0, 2, 1)
-    k8 = np.arange(sel.shape[1])
-    Sb[:, k8, k8] += np.repeat(sig[csel] ** 2, 2, axis=1)
-    rb = r_all[sel]
+    k8 = np.arange(8)
+    Sb[:, k8, k8] += np.repeat(sig.reshape(n_all, 4)[front] ** 2, 2, axis=1)
+    rb = r_all.reshape(n_all, 8)[front]
     try:
         nis_b = np.einsum("ti,ti->t", rb, np.linalg.solve(Sb, rb[..., None])[..., 0])
     except np.linalg.LinAlgError:
-        nis_b = np.full(len(tids), np.inf)
-    bad = nis_b > chi2_gate(int(sel.shape[1]), gate_probability)
+        nis_b = np.full(len(front), np.inf)
+    bad = nis_b > chi2_gate(8, gate_probability)
     n_rej = int(bad.sum())
-    for t in tids[bad]:
-        keep &= ids != t
+    keep[front[bad]] = False
     if not np.any(keep):
         return TagUpdate(False, "all_tags_gated", x, P, n_rejected_tags=n_rej,
                          innovation_rms_px=float(np.sqrt(np.mean(r_all**2) * 2)))
-    m2 = np.repeat(keep, 2)
-    H0, r0 = H[m2], r_all[m2]
-    Rm = np.diag(np.repeat(sig[keep], 2) ** 2)
-    obs_k = obs.subset(keep)
-    n_tags = int(len(np.unique(obs_k.tag_ids)))
+    corners = np.repeat(keep, 4)
+    rows = np.repeat(keep, 8)
+    H0, r0 = H[rows], r_all[rows]
+    Rm = np.diag(np.repeat(sig[corners], 2) ** 2)
+    n_tags = int(keep.sum())
+    n_corners = 4 * n_tags
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
         res = ekf_update(np.zeros(DIM), P, H0, r0, Rm)
     except np.linalg.LinAlgError:
-        return TagUpdate(False, "numerical", x, P, n_tags, obs_k.n, n_rej, rms)
+        return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms)
     if res.nis > gate:
-        return TagUpdate(False, "gate", x, P, n_tags, obs_k.n, n_rej, rms, res.mahalanobis,
+        return TagUpdate(False, "gate", x, P, n_tags, n_corners, n_rej, rms, res.mahalanobis,
                          float(np.sqrt(gate)), r0)
     dx, P_post, it = res.x, res.P, 1
     # Iterated EKF: relinearise at the updated state while the correction keeps moving.
+    obj_k = img_k = None
     while it < max_iterations and np.linalg.norm(dx[:9]) > iterate_threshold:
+        if obj_k is None:
+            obj_k, img_k = obs.obj_world[corners], obs.img_px[corners]
         xi = inject(x, dx)
-        uv_i, H_i, _ = predict_corners(xi, T_imu_cam, camera, obs_k.obj_world)
-        r_i = (obs_k.img_px - uv_i).reshape(-1)
+        uv_i, H_i, _ = predict_corners(xi, T_imu_cam, camera, obj_k)
+        r_i = (img_k - uv_i).reshape(-1)
         d_i = difference(xi, x)
         try:
             res_i = ekf_update(np.zeros(DIM), P, H_i, r_i + H_i @ d_i, Rm)
@@ -239,7 +235,7 @@ def tag_corner_update(
             break
     x_post = inject(x, dx)
     P_post = reset_covariance(P_post, dx[TH_SL])
-    return TagUpdate(True, "ok", x_post, P_post, n_tags, obs_k.n, n_rej, rms, res.mahalanobis,
+    return TagUpdate(True, "ok", x_post, P_post, n_tags, n_corners, n_rej, rms, res.mahalanobis,
                      float(np.sqrt(gate)), r0, it)
 
 

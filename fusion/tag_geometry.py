@@ -1,0 +1,25 @@
+"""World corners and face normals of a tag map's tags, computed once per map.
+
+Every frame needs them (tag pose, corner update, tracking); a ``TagMap`` is immutable (frozen),
+so the table is kept on the map itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calibration_store.schema import TagMap
+
+
+def tag_geometry(tagmap: TagMap) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """id -> (corners (4, 3) TL, TR, BR, BL in world, the face normal repeated (4, 3)); read-only."""
+    table = tagmap.__dict__.get("_tag_geometry")
+    if table is None:
+        table = {}
+        for t in tagmap.tags:
+            corners = t.corners_world()
+            normals = np.repeat(t.T_world_tag.R[:, 2][None, :], 4, axis=0)
+            corners.flags.writeable = normals.flags.writeable = False
+            table[t.id] = (corners, normals)
+        object.__setattr__(tagmap, "_tag_geometry", table)  # a cache, not a field
+    return table
