@@ -4,13 +4,14 @@ Each part runs on its own and reports its own error, so one broken part never hi
 the others' numbers:
 
 - ``render``: simulated 640x480 frames per second (tank, clear and murky water);
-- ``detect``: per-frame AprilTag detection time (full frame at decimate 1 and 2,
-  as the pipeline runs it) and multi-tag PnP time, with corner error against the simulator;
+- ``detect``: per-frame AprilTag detection time (whole frame at decimate 1, 2 and 3, and
+  tracking mode around a predicted pose) and multi-tag PnP time, with corner error against
+  the simulator;
 - ``ekf``: one propagation step and one 4-tag frame update, microseconds;
 - ``uart``: ``imu_uart_hz`` through the BNO055 driver against the emulator at 115200
   baud (burst read, with 2 % injected 0x07, and the per-vector baseline);
-- ``replay``: a simulated tank recording replayed headless, speed-up over real time
-  and the EKF's accuracy;
+- ``replay``: a simulated tank recording replayed headless, speed-up over real time on
+  every CPU and on one (pinned, where the OS allows), and the EKF's accuracy;
 - ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s.
 """
 
@@ -63,8 +64,10 @@ def bench_render(quick: bool, seed: int) -> dict:
 def bench_detect(quick: bool, seed: int) -> dict:
     import cv2
 
+    from app.pipeline import PipelineOptions
     from fusion.detect import DetectorOptions, TagDetector
     from fusion.tag_pose import estimate_camera_pose
+    from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
     rig, frames, _ = _frames("tank", 4.0 if quick else 10.0, seed)
     cam, tags = rig.calibration.camera, rig.tagmap.by_id()
@@ -80,18 +83,28 @@ def bench_detect(quick: bool, seed: int) -> dict:
         return errs
 
     out: dict = {"frames": len(frames), "image_size": list(cam.image_size)}
+
+    def summary(results, ms):
+        errs = [e for f, r in zip(frames, results, strict=True) for e in corner_err(f, r)]
+        return {"ms_per_frame": round(ms, 2), "detections": sum(len(r) for r in results),
+                "corner_err_px_median": round(float(np.median(errs)), 3),
+                "corner_err_px_p95": round(float(np.percentile(errs, 95)), 3),
+                "corner_err_px_max": round(float(np.max(errs)), 3)}
+
     by_dec = {}
-    for dec in (1.0, 2.0):
+    for dec in (1.0, 2.0, 3.0):
         det = TagDetector(DetectorOptions(quad_decimate=dec))
         t0 = time.perf_counter()
         results = by_dec[dec] = [det.detect(f.gray) for f in frames]
-        ms = (time.perf_counter() - t0) / len(frames) * 1e3
-        errs = [e for f, r in zip(frames, results, strict=True) for e in corner_err(f, r)]
-        out[f"full_decimate_{dec:g}"] = {
-            "ms_per_frame": round(ms, 2), "detections": sum(len(r) for r in results),
-            "corner_err_px_median": round(float(np.median(errs)), 3),
-            "corner_err_px_p95": round(float(np.percentile(errs, 95)), 3)}
-    results = by_dec[2.0]  # what the pipeline uses
+        out[f"full_decimate_{dec:g}"] = summary(results, (time.perf_counter() - t0) / len(frames) * 1e3)
+    opts = PipelineOptions().detector
+    track = TrackingDetector(opts, rig.tagmap, cam, TrackingOptions())
+    t0 = time.perf_counter()
+    results = [track.detect(f.gray, f.T_world_cam_true, 0.001) for f in frames]
+    out["tracking"] = {**summary(results, (time.perf_counter() - t0) / len(frames) * 1e3),
+                       "decimate": opts.quad_decimate, **track.stats.to_dict(),
+                       "note": "predicted pose = ground truth; in the pipeline it is the filter's"}
+    results = by_dec[opts.quad_decimate]  # what the pipeline uses
     t0 = time.perf_counter()
     poses = [estimate_camera_pose(r, rig.tagmap, cam) for r in results]
     out["pose_ms_per_frame"] = round((time.perf_counter() - t0) / len(frames) * 1e3, 3)
@@ -130,13 +143,29 @@ def bench_replay(quick: bool, seed: int, seconds: float) -> dict:
         finally:
             rec.close()
             rig.close()
-        result = run_headless(ReplayRig(path))
-        s = result.summary
-        acc = s.get("accuracy") or {}
-        return {"recording_s": seconds, "size_mb": round(path.stat().st_size / 1e6, 1),
-                "wall_s": s["wall_s"], "speedup": s["speedup"], "frames": s["frames"],
-                "detect_ms_mean": s["detect_ms_mean"], "update_ms_mean": s["update_ms_mean"],
-                "accuracy": acc}
+        s = run_headless(ReplayRig(path)).summary
+        out = {"recording_s": seconds, "size_mb": round(path.stat().st_size / 1e6, 1),
+               "wall_s": s["wall_s"], "speedup": s["speedup"], "frames": s["frames"],
+               "detect_ms_mean": s["detect_ms_mean"], "update_ms_mean": s["update_ms_mean"]}
+        one = _on_one_cpu(lambda: run_headless(ReplayRig(path)).summary)
+        if one is not None:
+            out["one_cpu"] = {"wall_s": one["wall_s"], "speedup": one["speedup"]}
+        out["accuracy"] = s.get("accuracy") or {}
+        return out
+
+
+def _on_one_cpu(fn):
+    """``fn()`` with this process pinned to one CPU (None where the OS has no affinity call)."""
+    import os
+
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(before)})
+    try:
+        return fn()
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def bench_load(quick: bool, seed: int) -> dict:
