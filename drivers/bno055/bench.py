@@ -127,7 +127,9 @@ def measure_uart_hz(seconds: float, *, fault_rate_07: float = 0.0, pattern: str 
     dict
         ``imu_uart_hz`` (distinct fusion steps received complete, per s; 100 is the chip's
         limit), ``reads_hz`` (complete sample reads per s), ``torn_fraction`` (share of sample
-        sets that mixed fusion steps), ``read_failures``, ``uart`` (driver counters),
+        sets that mixed fusion steps), ``read_failures``, ``reads_over_10ms`` (burst reads stalled
+        long enough to let a fusion step pass; None for the per-vector sets, which take longer),
+        ``uart`` (driver counters),
         ``overruns_injected``, ``loadavg_1min`` (this machine's load: the emulator shares it).
     """
     if pattern not in ("burst", "per_vector"):
@@ -142,9 +144,10 @@ def measure_uart_hz(seconds: float, *, fault_rate_07: float = 0.0, pattern: str 
             errors_before = emu.errors_sent()
             before = dict(bno.stats)
             seen: set[int] = set()
-            reads = torn = failures = 0
+            reads = torn = failures = slow = 0
             t0 = time.monotonic()
             while time.monotonic() - t0 < seconds:
+                t_read = time.monotonic()
                 try:
                     if pattern == "burst":
                         s = bno.read_sample()
@@ -157,6 +160,9 @@ def measure_uart_hz(seconds: float, *, fault_rate_07: float = 0.0, pattern: str 
                     log.warning("bench read failed: %s", e)
                     continue
                 reads += 1
+                # A read spans ~6 ms of wire time; one over 10 ms was stalled (by this host: a
+                # fusion step can pass unread), which is what keeps the figure under 100.
+                slow += time.monotonic() - t_read > 0.010
                 if len(tags) > 1:
                     torn += 1
                     continue
@@ -173,6 +179,7 @@ def measure_uart_hz(seconds: float, *, fault_rate_07: float = 0.0, pattern: str 
         "reads_hz": round(reads / elapsed, 2),
         "torn_fraction": round(torn / reads, 4) if reads else None,
         "read_failures": failures,
+        "reads_over_10ms": int(slow) if pattern == "burst" else None,
         "fault_rate_07": fault_rate_07,
         "seconds": round(elapsed, 3),
         "baudrate": baudrate,
@@ -183,21 +190,53 @@ def measure_uart_hz(seconds: float, *, fault_rate_07: float = 0.0, pattern: str 
     }
 
 
+def measure_live_hz(seconds: float, *, baudrate: int = reg.UART_BAUD, seed: int = 0) -> dict:
+    """Distinct fusion steps per second delivered by ``LiveImuSource`` (the server's IMU path, which
+    paces its reads at the fusion rate) against the emulator in its own process."""
+    from drivers.bno055.live import LiveImuSource
+
+    with _emulator(True, baudrate, seed) as emu:
+        src = LiveImuSource(emu.port, baudrate=baudrate, boot_timeout_s=3.0)
+        try:
+            deadline = time.monotonic() + 5.0
+            while src.status()["state"] != "running" and time.monotonic() < deadline:
+                time.sleep(0.02)
+            while src.read(0.0) is not None:  # what queued while the chip came up is not timed
+                pass
+            seen: set[int] = set()
+            n = 0
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                s = src.read(0.2)
+                if s is not None:
+                    n += 1
+                    seen.add(int(round(s.accel[0] * reg.ACC_LSB_PER_MS2)))
+            elapsed = time.monotonic() - t0
+            st = src.status()
+        finally:
+            src.close()
+    return {"imu_live_hz": round(len(seen) / elapsed, 2), "samples_hz": round(n / elapsed, 2),
+            "transactions": st["uart"]["transactions"], "state": st["state"],
+            "seconds": round(elapsed, 3)}
+
+
 def uart_bench_summary(seconds: float = 5.0) -> dict:
-    """The three figures of ``seapose bench``: ours, ours with 2% 0x07, the per-vector baseline.
+    """The figures of ``seapose bench``: ours, ours with 2% 0x07, the per-vector baseline, and
+    what the live source delivers.
 
     Returns
     -------
     dict
-        ``imu_uart_hz``, ``imu_uart_hz_2pct_0x07``, ``imu_uart_hz_per_vector`` (distinct complete
-        samples per s) and ``details`` (the three ``measure_uart_hz`` results).
+        ``imu_uart_hz``, ``imu_uart_hz_2pct_0x07``, ``imu_uart_hz_per_vector``, ``imu_live_hz``
+        (distinct complete samples per s) and ``details`` (each measurement's own result).
     """
     ours = measure_uart_hz(seconds)
     faulty = measure_uart_hz(seconds, fault_rate_07=0.02)
     per = measure_uart_hz(seconds, pattern="per_vector")
+    live = measure_live_hz(seconds)
     return {"imu_uart_hz": ours["imu_uart_hz"], "imu_uart_hz_2pct_0x07": faulty["imu_uart_hz"],
-            "imu_uart_hz_per_vector": per["imu_uart_hz"],
-            "details": {"burst": ours, "burst_2pct_0x07": faulty, "per_vector": per}}
+            "imu_uart_hz_per_vector": per["imu_uart_hz"], "imu_live_hz": live["imu_live_hz"],
+            "details": {"burst": ours, "burst_2pct_0x07": faulty, "per_vector": per, "live": live}}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from drivers.bno055 import registers as reg
-from drivers.bno055.bench import measure_uart_hz, tagged_motion
+from drivers.bno055.bench import measure_live_hz, measure_uart_hz, tagged_motion
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -24,9 +24,16 @@ def test_burst_and_per_vector_figures():
     assert 20.0 < burst["imu_uart_hz"] <= 101.0           # the chip's 100 Hz is the ceiling (loose:
     # the emulator shares this machine's CPU; the figure itself is for `seapose bench`)
     assert burst["reads_hz"] >= burst["imu_uart_hz"]
+    assert 0 <= burst["reads_over_10ms"] <= burst["reads_hz"] * burst["seconds"]
     per = measure_uart_hz(1.0, pattern="per_vector", isolated=False)
     assert per["torn_fraction"] > 0.2                      # 8 transactions span fusion steps
     assert per["imu_uart_hz"] < burst["imu_uart_hz"]
+
+
+def test_live_source_figure():
+    live = measure_live_hz(1.0)
+    assert live["state"] == "running"
+    assert 20.0 < live["imu_live_hz"] <= min(101.0, live["samples_hz"] + 1e-9)
 
 
 def test_injected_overruns_are_absorbed():
