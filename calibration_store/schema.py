@@ -61,9 +61,9 @@ def _vector(v, n: int, where: str) -> list[float]:
 
 def _quat(v, where: str) -> np.ndarray:
     q = np.array(_vector(v, 4, where))
-    n = float(np.linalg.norm(q))
+    n = math.hypot(*q.tolist())  # no overflow warning on absurd input: it is refused below
     if not 0.9 < n < 1.1:
-        raise SchemaError(where, f"must be a unit quaternion [w, x, y, z], norm is {n:.3f}")
+        raise SchemaError(where, f"must be a unit quaternion [w, x, y, z], norm is {n:.4g}")
     return quat_normalize(q)
 
 
