@@ -132,11 +132,25 @@ class LiveServer:
 
 
 def stop_wsgi_server(server, thread: threading.Thread | None = None) -> None:
-    """Let running requests finish (streams end by ``max_s``), then close the listening socket."""
+    """Let running requests finish (streams end by ``max_s``), then close every socket.
+
+    The sockets are closed in the server's own loop thread (through its trigger): closed from
+    here, that thread's ``select`` could still be waiting on them and fail with EBADF.
+    """
     server.task_dispatcher.shutdown(cancel_pending=True, timeout=5)
-    server.close()
-    if thread is not None:
-        thread.join(5)
+    if thread is None or not thread.is_alive():
+        server.close()
+        return
+    closed = threading.Event()
+
+    def close_all() -> None:
+        for channel in list(server._map.values()):
+            channel.close()
+        closed.set()
+
+    server.trigger.pull_trigger(close_all)
+    closed.wait(5)
+    thread.join(5)
 
 
 def start_live_server(config_dir: Path, *, rig=None, auth: bool = True, extra: dict | None = None,
