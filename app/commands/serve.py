@@ -30,11 +30,13 @@ _ATTITUDE = {"none": "off", "roll_pitch": "roll_pitch", "roll_pitch_yaw": "full"
 
 
 def pipeline_options(cfg):
-    """The pipeline's options from the ``[filter]`` section (unset keys keep the filter's defaults)."""
+    """The pipeline's options from the ``[filter]`` section (unset keys keep the filter's defaults)
+    and ``tags.tracking``."""
     from dataclasses import replace
 
     from app.pipeline import PipelineOptions
     from fusion.filter import FilterOptions
+    from fusion.tag_tracking import TrackingOptions
 
     f = cfg.filter
     opts = FilterOptions()
@@ -48,7 +50,7 @@ def pipeline_options(cfg):
     if f.attitude_source is not None:
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(filter=opts)
+    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking))
 
 
 def _overrides(args: argparse.Namespace) -> dict:

@@ -225,3 +225,12 @@ def test_config_is_frozen_and_comparable():
     assert a == b and isinstance(a, Config)
     with pytest.raises(AttributeError):
         a.server.port = 1  # type: ignore[misc]
+
+
+def test_tags_tracking_reaches_the_pipeline(tmp_path):
+    from app.commands.serve import pipeline_options
+
+    assert pipeline_options(load_config(env={"HOME": str(tmp_path)})).tracking.enabled is True
+    cfg = load_config(env={"HOME": str(tmp_path), "SEAPOSE_TAGS_TRACKING": "off"})
+    assert cfg.sources["tags.tracking"].startswith("env")
+    assert pipeline_options(cfg).tracking.enabled is False
