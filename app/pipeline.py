@@ -40,7 +40,7 @@ class PipelineOptions:
     tracking: TrackingOptions = field(default_factory=TrackingOptions)
     filter: object | None = None  # fusion.filter.FilterOptions; None = its defaults
     fuse: bool = True  # run the EKF (False: tags only)
-    dead_reckoning: bool = False  # also run an IMU-only filter after the first fix (evaluation)
+    dead_reckoning: bool = False  # also dead-reckon on the IMU alone from the first fix (evaluation)
     sigma_px: float = 1.0
 
 
@@ -146,7 +146,7 @@ class Pipeline:
             fused = self.filter.estimate_at(frame.t_ns)
         imu_only = None
         if self.dead_reckoner is not None:
-            imu_only = self.dead_reckoner.camera_pose_near(frame.t_ns)
+            imu_only = self.dead_reckoner.camera_pose_at(frame.t_ns)
         result = FrameResult(
             t_ns=frame.t_ns,
             seq=frame.seq,
@@ -202,7 +202,7 @@ def run_headless(
     frames carry ground truth, the accuracy figures of ``fusion.evaluation``) and
     the per-frame results. One thread: detection follows the filter's prediction
     (tracking mode), so a frame cannot be searched before the filter has seen the ones
-    before it; a replay decodes images ahead on its own thread.
+    before it (a replay may decode images ahead on a thread of its own).
     """
     options = options or PipelineOptions(dead_reckoning=True)
     pipe = Pipeline(rig.calibration, rig.tagmap, options)
@@ -232,6 +232,7 @@ def run_headless(
         "detect_ms_mean": _mean([f.detect_ms for f in frames]),
         "pose_ms_mean": _mean([f.pose_ms for f in frames]),
         "update_ms_mean": _mean([f.update_ms for f in frames]),
+        "tracking": pipe.detector.stats.to_dict(),
     }
     if pipe.filter is not None:
         summary["filter"] = _jsonable(pipe.filter.status())

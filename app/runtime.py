@@ -337,6 +337,7 @@ class Runtime:
             "source": rig_status,
             "rates": {"imu_hz": self._rate["imu"].hz(), "frames_hz": self._rate["frames"].hz()},
             "filter": None if flt is None else _safe(flt.status),
+            "detection": self._pipeline.detector.stats.to_dict(),
             "calibration": {"ok": self.calibration_error is None, "error": self.calibration_error,
                             "saved_at": self.calibration.saved_at},
             "recording": self.recording_status(),

@@ -1,9 +1,9 @@
 """IMU-only dead reckoning from one fix: the evaluation's baseline for what the tags add.
 
 It starts from the fused filter's state just after its first fix (the same initialisation:
-tag pose plus gravity alignment) and then integrates the IMU alone with the filter's own
-kinematics (``fusion.propagate``), nominal state only: nothing ever updates it, so a
-covariance would only cost time.
+tag pose plus gravity alignment) and then integrates the accelerometer and gyroscope alone
+with the filter's own kinematics (``fusion.propagate``), nominal state only: nothing ever
+updates it (not the BNO055's fused attitude either), so a covariance would only cost time.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import numpy as np
 from fusion.geometry import Pose
 from fusion.propagate import propagate_nominal
 from fusion.state import NominalState
+
+_HOLD_NS = 100_000_000  # past the last sample, the readings are held this long (as the filter's gap)
 
 
 class DeadReckoner:
@@ -45,6 +47,7 @@ class DeadReckoner:
         self._last = (int(t_ns), x, np.asarray(accel, float), np.asarray(gyro, float))
         self._times: list[int] = [int(t_ns)]
         self._states: list[NominalState] = [x]
+        self._readings: list[tuple[np.ndarray, np.ndarray]] = [(self._last[2], self._last[3])]
 
     def add_imu(self, sample) -> None:
         """Advance to ``sample`` (``t_ns``, ``accel``, ``gyro``); older or non-finite samples are ignored."""
@@ -58,15 +61,30 @@ class DeadReckoner:
         self._last = (t, x, a, w)
         self._times.append(t)
         self._states.append(x)
+        self._readings.append((a, w))
         if t - self._times[0] > 2 * self._keep_ns:  # trim in batches, not at every sample
             k = bisect.bisect_left(self._times, t - self._keep_ns)
             del self._times[:k]
             del self._states[:k]
+            del self._readings[:k]
 
-    def camera_pose_near(self, t_ns: int) -> Pose | None:
-        """``T_world_cam`` of the last state at or before ``t_ns`` (camera clock); None if older
-        than the history."""
-        k = bisect.bisect_right(self._times, int(t_ns) + self._offset_ns) - 1
-        if k < 0:
+    def camera_pose_at(self, t_ns: int) -> Pose | None:
+        """``T_world_cam`` at ``t_ns`` (camera clock), integrated from the last sample before it
+        (readings interpolated to ``t_ns``, held past the last sample for up to 0.1 s); None
+        outside that."""
+        t = int(t_ns) + self._offset_ns
+        k = bisect.bisect_right(self._times, t) - 1
+        if k < 0 or t - self._times[-1] > _HOLD_NS:
             return None
-        return self._states[k].T_world_imu @ self._T_imu_cam
+        x = self._states[k]
+        t0 = self._times[k]
+        if t > t0:
+            a0, w0 = self._readings[k]
+            if k + 1 < len(self._times):
+                a1, w1 = self._readings[k + 1]
+                f = (t - t0) / (self._times[k + 1] - t0)
+                a, w = (1 - f) * a0 + f * a1, (1 - f) * w0 + f * w1
+            else:
+                a, w = a0, w0
+            x = propagate_nominal(x, 0.5 * (a0 + a), 0.5 * (w0 + w), (t - t0) * 1e-9, self._gravity)
+        return x.T_world_imu @ self._T_imu_cam

@@ -592,7 +592,7 @@ class PoseFilter:
 
     def _state_name(self, e: _Entry) -> str:
         P = e.P
-        sig = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2]))  # the position block comes first
+        sig = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))  # the position block comes first
         if not e.x.is_finite() or sig > self.options.lost_sigma_m:
             return "lost"
         if self.options.tag_updates and self._is_tracking(e.t_ns):
@@ -638,15 +638,16 @@ class PoseFilter:
             return None
         return self._estimate_at_time(t)
 
-    def predict_camera(self, t_ns: int) -> tuple[Pose, float] | None:
-        """(``T_world_cam`` at ``t_ns`` (camera clock), largest 1-sigma of the position in m): where
-        to look for the tags of a frame exposed then.
+    def predict_camera(self, t_ns: int) -> tuple[Pose, float, float] | None:
+        """(``T_world_cam`` at ``t_ns`` (camera clock), largest 1-sigma of the position in m and of
+        the attitude in rad): where to look for the tags of a frame exposed then.
 
-        The nominal state alone is propagated from the last IMU sample before ``t_ns`` (the sigma is
-        that sample's): the cheap prediction a search needs once a frame. None before
-        initialisation, before the history, or more than ``max_imu_gap_s`` past the last sample.
+        The nominal state alone is propagated from the last IMU sample before ``t_ns`` (the sigmas
+        are that sample's): the cheap prediction a search needs once a frame. None before
+        initialisation, while a reinitialisation is due, before the history, or more than
+        ``max_imu_gap_s`` past the last sample.
         """
-        if not self._initialized:
+        if not self._initialized or self._needs_reinit:
             return None
         t = int(t_ns) + self._offset_ns
         k = bisect.bisect_right(self._times, t) - 1
@@ -665,8 +666,9 @@ class PoseFilter:
                 return None
             x = propagate_nominal(x, 0.5 * (prev.accel + accel), 0.5 * (prev.gyro + gyro),
                                   (t - prev.t_ns) * 1e-9, self.options.noise.gravity)
-        P = prev.P
-        return x.T_world_imu @ self._T_imu_cam, math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
+        d = np.diagonal(prev.P)
+        return (x.T_world_imu @ self._T_imu_cam, math.sqrt(max(d[0], d[1], d[2], 0.0)),
+                math.sqrt(max(d[6], d[7], d[8], 0.0)))
 
     def latest_state(self) -> tuple[int, NominalState, np.ndarray, np.ndarray] | None:
         """(IMU time ns, nominal state, accel, gyro) of the latest IMU sample; None before

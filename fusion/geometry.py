@@ -49,6 +49,8 @@ def exp_so3(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vector (3,) rad -> rotation matrix (3, 3)."""
     x, y, z = np.asarray(rotvec, dtype=float).tolist()
     t2 = x * x + y * y + z * z
+    if not math.isfinite(t2):
+        return np.full((3, 3), math.nan)  # as numpy would: a broken state is caught downstream
     if t2 < 1e-16:
         a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
     else:
@@ -100,7 +102,10 @@ def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     # On Python floats: called several times per IMU sample, where numpy scalars cost more
     # than the arithmetic.
     w, x, y, z = np.asarray(q, dtype=float).tolist()
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    n2 = w * w + x * x + y * y + z * z
+    if not (math.isfinite(n2) and n2 > 0.0):
+        return np.full((3, 3), math.nan)  # as numpy would: a broken state is caught downstream
+    n = 1.0 / math.sqrt(n2)
     w, x, y, z = w * n, x * n, y * n, z * n
     return np.array(
         [

@@ -101,7 +101,9 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
     rx, ry, rz = wx * dt, wy * dt, wz * dt
     th = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if th < 1e-12:
+    if not math.isfinite(th):
+        dw = s = math.nan  # a broken state stays NaN (the filter reinitialises on it), as in numpy
+    elif th < 1e-12:
         dw, s = 1.0, 0.5
     else:
         dw, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
@@ -113,9 +115,9 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     nz = qw * dz + qx * dy - qy * dx + qz * dw
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     n = -n if nw < 0 else n
+    n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
     return NominalState(p, v, q, x.gyro_bias, x.accel_bias), R, E_half, R_mid, a_imu, w_imu
-
 
 
 def _noise_diagonal(noise: ImuNoise) -> np.ndarray:

@@ -49,18 +49,15 @@ class CornerObservations:
     obj_world : numpy.ndarray (N, 3)   corner positions in world, m
     img_px : numpy.ndarray (N, 2)      measured pixels (OpenCV convention)
     normal_world : numpy.ndarray (N, 3)  the tag's face normal, per corner
-    tag_ids : numpy.ndarray (N,)       tag id of each corner
     """
 
     obj_world: np.ndarray
     img_px: np.ndarray
     normal_world: np.ndarray
-    tag_ids: np.ndarray
 
     @property
     def n(self) -> int:
         return int(self.obj_world.shape[0])
-
 
 
 def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservations:
@@ -76,9 +73,8 @@ def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservati
         nrm.append(g[1])
         img.append(np.asarray(d.corners_px, float).reshape(4, 2))
     if not obj:
-        return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, int))
-    return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm),
-                              np.repeat(np.array(ids), 4))
+        return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)))
+    return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm))
 
 
 def predict_corners(

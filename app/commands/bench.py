@@ -155,7 +155,9 @@ def bench_replay(quick: bool, seed: int, seconds: float) -> dict:
 
 
 def _on_one_cpu(fn):
-    """``fn()`` with this process pinned to one CPU (None where the OS has no affinity call)."""
+    """``fn()`` run with the calling thread, and so every thread it starts, pinned to one CPU (None
+    where the OS has no affinity call). Run from the main thread before other threads exist, as
+    ``seapose bench`` does, that is the whole replay."""
     import os
 
     if not hasattr(os, "sched_setaffinity"):

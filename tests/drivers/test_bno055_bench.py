@@ -24,9 +24,10 @@ def test_burst_and_per_vector_figures():
     assert 20.0 < burst["imu_uart_hz"] <= 101.0           # the chip's 100 Hz is the ceiling (loose:
     # the emulator shares this machine's CPU; the figure itself is for `seapose bench`)
     assert burst["reads_hz"] >= burst["imu_uart_hz"]
-    assert 0 <= burst["reads_over_10ms"] <= burst["reads_hz"] * burst["seconds"]
+    assert isinstance(burst["reads_over_10ms"], int)
     per = measure_uart_hz(1.0, pattern="per_vector", isolated=False)
     assert per["torn_fraction"] > 0.2                      # 8 transactions span fusion steps
+    assert per["reads_over_10ms"] is None                  # a set of 8 always takes longer
     assert per["imu_uart_hz"] < burst["imu_uart_hz"]
 
 

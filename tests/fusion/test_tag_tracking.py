@@ -36,9 +36,11 @@ def test_whole_frame_when_the_prediction_cannot_be_trusted(sim_rig):
     f = frames[0]
     track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
                              TrackingOptions(full_every=3))
-    track.detect(f.gray, f.T_world_cam_true, 1.0)  # uncertain
+    track.detect(f.gray, f.T_world_cam_true, 1.0)  # uncertain position
+    track.detect(f.gray, f.T_world_cam_true, 0.001, 0.1)  # uncertain attitude
     track.detect(f.gray, None, None)  # no prediction
-    assert track.stats.full == 2
+    assert track.stats.full == 3
+    track.stats.full = 2
     looking_away = Pose(f.T_world_cam_true.R @ np.diag([1.0, -1.0, -1.0]), f.T_world_cam_true.t)
     track.detect(f.gray, looking_away, 0.001)  # no tag predicted in view: it may be anywhere
     assert track.stats.full == 3
@@ -49,15 +51,63 @@ def test_whole_frame_when_the_prediction_cannot_be_trusted(sim_rig):
     assert track.stats.full == 4
 
 
-def test_a_missed_tag_makes_the_next_frame_whole(sim_rig):
+def test_a_missed_tag_sends_the_same_frame_whole(sim_rig):
     rig, frames = _frames(sim_rig, 2, 0.5)
     f = frames[0]
     track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
                              TrackingOptions(full_every=10**6))
-    n = len(track.detect(f.gray, f.T_world_cam_true, 0.001))
-    assert n > 0 and track.stats.full == 0
-    blank = np.full_like(f.gray, 128)  # every predicted tag missed
-    assert track.detect(blank, f.T_world_cam_true, 0.001) == []
+    full = TagDetector(DetectorOptions(quad_decimate=3.0)).detect(f.gray)
+    assert len(track.detect(f.gray, f.T_world_cam_true, 0.001)) == len(full) > 1
     assert track.stats.full == 0
+    # one tag blanked out of the image: its region finds nothing, so the frame is searched whole
+    d = full[0]
+    x0, y0 = np.floor(d.corners_px.min(axis=0)).astype(int) - 2
+    x1, y1 = np.ceil(d.corners_px.max(axis=0)).astype(int) + 3
+    img = f.gray.copy()
+    img[y0:y1, x0:x1] = 128
+    got = track.detect(img, f.T_world_cam_true, 0.001)
+    assert track.stats.full == 1 and track.stats.researched == 1
+    assert {g.id for g in got} == {x.id for x in full} - {d.id}
+    # the whole frame did not show it either: the next frames stay on regions
+    regions = track.stats.regions
+    track.detect(img, f.T_world_cam_true, 0.001)
+    assert track.stats.full == 1 and track.stats.regions > regions
+    # it comes back, and the next whole-frame search forgets that it was missing
+    assert len(track.detect(f.gray, f.T_world_cam_true, 0.001)) == len(full)
+
+
+def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
+    """Regions that find as many tags as were predicted, but other ids (an unmapped tag, a
+    neighbour): the predicted ones are still missing, so the frame is searched whole."""
+    from fusion.detect import Detection
+
+    rig, frames = _frames(sim_rig, 2, 0.5)
+    f = frames[0]
+    track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
+                             TrackingOptions(full_every=10**6))
+    ids, boxes = track._predict(f.gray.shape, f.T_world_cam_true)
+    assert len(ids) >= 2
+    calls = iter(range(100, 200))
+    c = np.array([[10.0, 10.0], [20.0, 10.0], [20.0, 20.0], [10.0, 20.0]])
+
+    class _OtherIds:
+        options = track.detector.options
+
+        def detect(self, gray):
+            if gray.shape == f.gray.shape:
+                return []  # the whole-frame search
+            return [Detection(next(calls), c, c.mean(axis=0), 0, 100.0)]
+
+    track.detector = _OtherIds()
     track.detect(f.gray, f.T_world_cam_true, 0.001)
-    assert track.stats.full == 1
+    assert track.stats.researched == 1 and track.stats.full == 1
+
+
+def test_margin_must_clear_the_detector_border():
+    import pytest
+
+    from calibration_store.schema import CameraCalibration, TagMap
+
+    with pytest.raises(ValueError, match="min_border_px"):
+        TrackingDetector(DetectorOptions(min_border_px=4.0), TagMap(), CameraCalibration(),
+                         TrackingOptions(margin_px=4))
