@@ -21,7 +21,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 # apriltag's lb, rb, rt, lt  ->  DESIGN.md's TL, TR, BR, BL
-_TO_TL_TR_BR_BL = (3, 2, 1, 0)
+_TO_TL_TR_BR_BL = np.array([3, 2, 1, 0])
 _HALF_PIXEL = 0.5
 
 
@@ -92,28 +92,30 @@ class TagDetector:
             refine_edges=o.refine_edges,
         )
 
-    def detect(self, gray: np.ndarray) -> list[Detection]:
-        """Detections in ``gray`` (H, W) uint8, sorted by id; weak decodes dropped."""
+    def detect(self, gray: np.ndarray, offset: tuple[int, int] = (0, 0)) -> list[Detection]:
+        """Detections in ``gray`` (H, W) uint8, sorted by id; weak decodes dropped.
+
+        ``offset`` (x, y) is added to the corners: ``gray`` is then a region of a larger frame
+        starting there (tags cut by the region's edge are dropped as by the frame's).
+        """
         if gray.ndim != 2 or gray.dtype != np.uint8:
             raise ValueError(f"need a (H, W) uint8 image, got {gray.shape} {gray.dtype}")
         out = []
         h, w = gray.shape
-        b = self.options.min_border_px
+        o = self.options
+        b = o.min_border_px
+        shift = np.array([offset[0] - _HALF_PIXEL, offset[1] - _HALF_PIXEL])
         for d in self._det.detect(np.ascontiguousarray(gray)):
-            if d["margin"] < self.options.min_decision_margin:
+            if d["margin"] < o.min_decision_margin:
                 continue
-            corners = np.asarray(d["lb-rb-rt-lt"], dtype=float)[list(_TO_TL_TR_BR_BL)]
-            if b > 0 and (corners.min() - _HALF_PIXEL < b or np.any(corners.max(axis=0) - _HALF_PIXEL
-                                                                     > np.array([w - 1 - b, h - 1 - b]))):
-                continue
-            out.append(
-                Detection(
-                    id=int(d["id"]),
-                    corners_px=corners - _HALF_PIXEL,
-                    center_px=np.asarray(d["center"], dtype=float) - _HALF_PIXEL,
-                    hamming=int(d["hamming"]),
-                    decision_margin=float(d["margin"]),
-                )
-            )
+            corners = d["lb-rb-rt-lt"][_TO_TL_TR_BR_BL]  # library pixel-corner convention
+            if b > 0:
+                (x0, y0), (x1, y1) = corners.min(axis=0).tolist(), corners.max(axis=0).tolist()
+                edge = b + _HALF_PIXEL  # within b px of the first or last pixel centre
+                if min(x0, y0) < edge or x1 > w - edge or y1 > h - edge:
+                    continue
+            out.append(Detection(id=int(d["id"]), corners_px=corners + shift,
+                                 center_px=np.asarray(d["center"], dtype=float) + shift,
+                                 hamming=int(d["hamming"]), decision_margin=float(d["margin"])))
         out.sort(key=lambda det: det.id)
         return out

@@ -141,11 +141,9 @@ class TrackingDetector:
         found: dict[int, Detection] = {}
         for x0, y0, x1, y1 in boxes:
             self.stats.regions += 1
-            off = np.array([x0, y0], dtype=float)
-            for d in self.detector.detect(gray[y0:y1, x0:x1]):
-                det = Detection(d.id, d.corners_px + off, d.center_px + off, d.hamming, d.decision_margin)
-                if d.id not in found or det.decision_margin > found[d.id].decision_margin:
-                    found[d.id] = det
+            for det in self.detector.detect(gray[y0:y1, x0:x1], offset=(x0, y0)):
+                if det.id not in found or det.decision_margin > found[det.id].decision_margin:
+                    found[det.id] = det
         return found
 
     def _predict(self, shape, T_world_cam: Pose) -> tuple[list[int], list[tuple[int, int, int, int]]] | None:

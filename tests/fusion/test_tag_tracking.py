@@ -93,7 +93,7 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
     class _OtherIds:
         options = track.detector.options
 
-        def detect(self, gray):
+        def detect(self, gray, offset=(0, 0)):
             if gray.shape == f.gray.shape:
                 return []  # the whole-frame search
             return [Detection(next(calls), c, c.mean(axis=0), 0, 100.0)]
