@@ -119,9 +119,9 @@ class TrackingDetector:
         predicted = None
         if t.enabled and T_world_cam is not None and sigma_position_m is not None and len(self._ids):
             predicted = self._predict(gray.shape, T_world_cam)
-        trusted = (predicted is not None and sigma_position_m < t.max_sigma_m
-                   and sigma_attitude_rad < t.max_sigma_rad and self._since_full + 1 < t.full_every)
-        if trusted and predicted[0]:
+        reliable = (predicted is not None and sigma_position_m < t.max_sigma_m
+                    and sigma_attitude_rad < t.max_sigma_rad)
+        if reliable and predicted[0] and self._since_full + 1 < t.full_every:
             ids, boxes = predicted
             found = self._search_regions(gray, boxes)
             # A tag predicted in view and not found (unless the whole frame did not show it either):
@@ -134,7 +134,8 @@ class TrackingDetector:
         self.stats.full += 1
         self._since_full = 0
         dets = self.detector.detect(gray)
-        self._unseen = set(predicted[0]) - {d.id for d in dets} if predicted is not None else set()
+        # Only a reliable prediction says which tags the whole frame should have shown.
+        self._unseen = set(predicted[0]) - {d.id for d in dets} if reliable else set()
         return dets
 
     def _search_regions(self, gray: np.ndarray, boxes) -> dict[int, Detection]:
