@@ -9,14 +9,23 @@ updates it (not the BNO055's fused attitude either), so a covariance would only 
 from __future__ import annotations
 
 import bisect
+from dataclasses import dataclass
 
 import numpy as np
 
 from fusion.geometry import Pose
-from fusion.propagate import propagate_nominal
+from fusion.propagate import propagate_nominal, readings_at
 from fusion.state import NominalState
 
 _HOLD_NS = 100_000_000  # past the last sample, the readings are held this long (as the filter's gap)
+
+
+@dataclass(frozen=True)
+class _Step:
+    t_ns: int
+    accel: np.ndarray
+    gyro: np.ndarray
+    x: NominalState
 
 
 class DeadReckoner:
@@ -35,7 +44,7 @@ class DeadReckoner:
     time_offset_ns : int
         ``t_imu = t_cam + offset``.
     history_s : float
-        How far back ``camera_pose_near`` can look.
+        How far back ``camera_pose_at`` can look.
     """
 
     def __init__(self, t_ns: int, x: NominalState, accel, gyro, gravity: float, T_imu_cam: Pose,
@@ -44,29 +53,23 @@ class DeadReckoner:
         self._T_imu_cam = T_imu_cam
         self._offset_ns = int(time_offset_ns)
         self._keep_ns = int(history_s * 1e9)
-        self._last = (int(t_ns), x, np.asarray(accel, float), np.asarray(gyro, float))
-        self._times: list[int] = [int(t_ns)]
-        self._states: list[NominalState] = [x]
-        self._readings: list[tuple[np.ndarray, np.ndarray]] = [(self._last[2], self._last[3])]
+        self._steps = [_Step(int(t_ns), np.asarray(accel, float), np.asarray(gyro, float), x)]
+        self._times: list[int] = [int(t_ns)]  # of the steps, for bisect
 
     def add_imu(self, sample) -> None:
         """Advance to ``sample`` (``t_ns``, ``accel``, ``gyro``); older or non-finite samples are ignored."""
         t = int(sample.t_ns)
         a = np.asarray(sample.accel, float)
         w = np.asarray(sample.gyro, float)
-        t0, x0, a0, w0 = self._last
-        if t <= t0 or not np.isfinite(a.sum() + w.sum()):
+        last = self._steps[-1]
+        if t <= last.t_ns or not np.isfinite(a.sum() + w.sum()):
             return
-        x = propagate_nominal(x0, 0.5 * (a0 + a), 0.5 * (w0 + w), (t - t0) * 1e-9, self._gravity)
-        self._last = (t, x, a, w)
+        self._steps.append(_Step(t, a, w, self._advance(last, a, w, t)))
         self._times.append(t)
-        self._states.append(x)
-        self._readings.append((a, w))
         if t - self._times[0] > 2 * self._keep_ns:  # trim in batches, not at every sample
             k = bisect.bisect_left(self._times, t - self._keep_ns)
             del self._times[:k]
-            del self._states[:k]
-            del self._readings[:k]
+            del self._steps[:k]
 
     def camera_pose_at(self, t_ns: int) -> Pose | None:
         """``T_world_cam`` at ``t_ns`` (camera clock), integrated from the last sample before it
@@ -76,15 +79,14 @@ class DeadReckoner:
         k = bisect.bisect_right(self._times, t) - 1
         if k < 0 or t - self._times[-1] > _HOLD_NS:
             return None
-        x = self._states[k]
-        t0 = self._times[k]
-        if t > t0:
-            a0, w0 = self._readings[k]
-            if k + 1 < len(self._times):
-                a1, w1 = self._readings[k + 1]
-                f = (t - t0) / (self._times[k + 1] - t0)
-                a, w = (1 - f) * a0 + f * a1, (1 - f) * w0 + f * w1
-            else:
-                a, w = a0, w0
-            x = propagate_nominal(x, 0.5 * (a0 + a), 0.5 * (w0 + w), (t - t0) * 1e-9, self._gravity)
+        prev = self._steps[k]
+        x = prev.x
+        if t > prev.t_ns:
+            nxt = self._steps[k + 1] if k + 1 < len(self._steps) else None
+            x = self._advance(prev, *readings_at(prev, nxt, t), t)
         return x.T_world_imu @ self._T_imu_cam
+
+    def _advance(self, prev: _Step, accel, gyro, t: int) -> NominalState:
+        """The state at ``t`` from ``prev`` with the mean of the readings at both ends (as the filter)."""
+        return propagate_nominal(prev.x, 0.5 * (prev.accel + accel), 0.5 * (prev.gyro + gyro),
+                                 (t - prev.t_ns) * 1e-9, self._gravity)

@@ -22,7 +22,7 @@ from calibration_store.schema import CameraCalibration, Extrinsics, TagMap
 from fusion.ekf import ekf_update
 from fusion.geometry import Pose, skew
 from fusion.noise import ImuNoise
-from fusion.propagate import propagate, propagate_nominal
+from fusion.propagate import propagate, propagate_nominal, readings_at
 from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
 from fusion.update_attitude import YawOffsetEstimator, attitude_update
 from fusion.update_tags import CornerNoise, TagUpdate, corner_observations, tag_corner_update, tag_pose_update
@@ -454,21 +454,21 @@ class PoseFilter:
         k = bisect.bisect_right(self._times, t) - 1
         if k < 0 or self._hist[k].x is None:
             return None
-        prev = self._hist[k]
-        if prev.t_ns == t:
+        if self._hist[k].t_ns == t:
             return k
-        if k + 1 < len(self._hist):
-            nxt = self._hist[k + 1]
-            a = (t - prev.t_ns) / (nxt.t_ns - prev.t_ns)
-            accel = (1 - a) * prev.accel + a * nxt.accel
-            gyro = (1 - a) * prev.gyro + a * nxt.gyro
-        else:
-            accel, gyro = prev.accel, prev.gyro
-        e = _Entry(t, accel, gyro)
-        e.x, e.P = self._step(prev, e)
-        self._hist.insert(k + 1, e)
+        self._hist.insert(k + 1, self._entry_between(k, t))
         self._times.insert(k + 1, t)
         return k + 1
+
+    def _next(self, k: int) -> _Entry | None:
+        return self._hist[k + 1] if k + 1 < len(self._hist) else None
+
+    def _entry_between(self, k: int, t: int) -> _Entry:
+        """A new entry at ``t`` after history entry ``k``: readings interpolated, state propagated."""
+        prev = self._hist[k]
+        e = _Entry(t, *readings_at(prev, self._next(k), t))
+        e.x, e.P = self._step(prev, e)
+        return e
 
     def _repropagate(self, k: int) -> None:
         """Recompute the states after entry ``k`` (re-applying their measurements)."""
@@ -510,12 +510,7 @@ class PoseFilter:
             x, P = self._gravity_align(x, P, k)
         # Drop everything up to the new entry: its states (if any) belong to the old estimate.
         if k >= 0:
-            prev = self._hist[k]
-            accel, gyro = prev.accel, prev.gyro
-            if k + 1 < len(self._hist):
-                nxt = self._hist[k + 1]
-                a = (t - prev.t_ns) / (nxt.t_ns - prev.t_ns)
-                accel, gyro = (1 - a) * prev.accel + a * nxt.accel, (1 - a) * prev.gyro + a * nxt.gyro
+            accel, gyro = readings_at(self._hist[k], self._next(k), t)
             keep_from = k + 1
         else:
             accel = self._hist[0].accel if self._hist else np.array([0.0, 0.0, o.noise.gravity])
@@ -614,16 +609,9 @@ class PoseFilter:
         k = bisect.bisect_right(self._times, t) - 1
         if k < 0 or self._hist[k].x is None:
             return None
-        prev = self._hist[k]
-        if prev.t_ns == t:
-            return self._entry_estimate(prev)
-        e = _Entry(t, prev.accel, prev.gyro)
-        if k + 1 < len(self._hist):
-            nxt = self._hist[k + 1]
-            a = (t - prev.t_ns) / (nxt.t_ns - prev.t_ns)
-            e.accel, e.gyro = (1 - a) * prev.accel + a * nxt.accel, (1 - a) * prev.gyro + a * nxt.gyro
-        e.x, e.P = self._step(prev, e)
-        return self._entry_estimate(e)
+        if self._hist[k].t_ns == t:
+            return self._entry_estimate(self._hist[k])
+        return self._entry_estimate(self._entry_between(k, t))
 
     def estimate_at(self, t_ns: int, camera_clock: bool = True) -> FusedEstimate | None:
         """The fused state at ``t_ns`` (a frame's exposure time by default), from the history.
@@ -653,17 +641,12 @@ class PoseFilter:
         k = bisect.bisect_right(self._times, t) - 1
         if k < 0 or self._hist[k].x is None:
             return None
-        prev = self._hist[k]
+        prev, nxt = self._hist[k], self._next(k)
         x = prev.x
         if t > prev.t_ns:
-            if k + 1 < len(self._hist):
-                nxt = self._hist[k + 1]
-                a = (t - prev.t_ns) / (nxt.t_ns - prev.t_ns)
-                accel, gyro = (1 - a) * prev.accel + a * nxt.accel, (1 - a) * prev.gyro + a * nxt.gyro
-            elif (t - prev.t_ns) * 1e-9 <= self.options.max_imu_gap_s:
-                accel, gyro = prev.accel, prev.gyro
-            else:
+            if nxt is None and (t - prev.t_ns) * 1e-9 > self.options.max_imu_gap_s:
                 return None
+            accel, gyro = readings_at(prev, nxt, t)
             x = propagate_nominal(x, 0.5 * (prev.accel + accel), 0.5 * (prev.gyro + gyro),
                                   (t - prev.t_ns) * 1e-9, self.options.noise.gravity)
         d = np.diagonal(prev.P)

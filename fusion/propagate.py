@@ -76,6 +76,15 @@ def propagate(
     return x_new, P_new
 
 
+def readings_at(prev, nxt, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Accelerometer and gyroscope readings at ``t_ns`` between two samples (objects with
+    ``t_ns``, ``accel``, ``gyro``), linearly interpolated; ``nxt`` None holds ``prev``'s."""
+    if nxt is None:
+        return prev.accel, prev.gyro
+    f = (t_ns - prev.t_ns) / (nxt.t_ns - prev.t_ns)
+    return (1 - f) * prev.accel + f * nxt.accel, (1 - f) * prev.gyro + f * nxt.gyro
+
+
 def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float,
                       gravity: float) -> NominalState:
     """The nominal state of ``propagate`` alone, for a dead reckoner that needs no covariance."""
