@@ -240,15 +240,9 @@ class LiveImuSource:
                 if self._driver.link_failed or failures >= _MAX_CONSECUTIVE_FAILURES:
                     self._lost(e, "link lost")
                     continue
-            except DriverError as e:
-                self.counters["read_failures"] += 1
-                failures += 1
-                self._error(e)
-                if failures >= _MAX_CONSECUTIVE_FAILURES:
-                    self._lost(e, "repeated failures")
-                    continue
-            except Exception as e:
-                log.exception("BNO055 read failed unexpectedly")
+            except Exception as e:  # a DriverError, or something unforeseen: never let the thread die
+                if not isinstance(e, DriverError):
+                    log.exception("BNO055 read failed unexpectedly")
                 self.counters["read_failures"] += 1
                 failures += 1
                 self._error(e)
