@@ -53,7 +53,7 @@ def test_bad_calibration_is_refused_and_nothing_changes(live):
     r = live.request("PUT", "/api/v1/calibration", data="hello", headers={"Content-Type": "text/plain"})
     assert r.status_code == 415
     assert live.runtime.calibration.camera.fx == fx_before
-    after = path.read_bytes() if before is not None else None
+    after = path.read_bytes() if path.exists() else None
     assert after == before
     r = live.request("POST", "/api/v1/calibration/history/not-an-entry/restore")
     assert r.status_code == 404

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -122,10 +123,12 @@ def test_forced_calibration_drop_resume_and_accept_keep_flip(sim):
     assert wiz.ingest(_frame(sim.render(close_up), i + 1))["accepted"]
     st = wiz.calibrate(force=True)
     assert st["result"]["n_views"] == 9
+    # the flip in force is kept (a calibration is of the frames as flipped), not reset to a default
+    rt.calibration = replace(rt.calibration, camera=replace(rt.calibration.camera, flip="both"))
     st = wiz.accept()
     assert st["state"] == "accepted" and st["saved"]["persisted"] is False
     cam = rt.applied[-1].camera
-    assert cam.flip == Calibration().camera.flip and cam.rms_px == pytest.approx(st["result"]["rms_px"])
+    assert cam.flip == "both" and cam.rms_px == pytest.approx(st["result"]["rms_px"])
     assert rt.applied[-1].saved_at is not None
 
 

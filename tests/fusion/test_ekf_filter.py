@@ -129,8 +129,9 @@ def test_divergence_reinitialises_and_says_so():
     assert all(u.accepted for u in late[first + 1:] if u.n_corners)
     st = f.status()
     assert st["reinit_count"] == 1 and "failed the gate" in st["reinit_reason"]
-    assert np.linalg.norm(late[-1].estimate.T_world_cam.t - (events[-2][4].t + [0.6, 0, 0])) < 0.05 \
-        if events[-2][0] == "frame" else True
+    last = next(ev for ev in reversed(events) if ev[0] == "frame")
+    assert late[-1].t_ns == last[1] and late[-1].estimate is not None
+    assert np.linalg.norm(late[-1].estimate.T_world_cam.t - (last[4].t + [0.6, 0, 0])) < 0.05
 
 
 def test_bad_imu_samples_are_counted_not_fatal():
@@ -143,8 +144,12 @@ def test_bad_imu_samples_are_counted_not_fatal():
     f.add_imu(Sample(1_000_000, np.array([0.0, 0, 9.8]), np.zeros(3)))  # out of order
     c = f.status()["counts"]
     assert c["imu"] == n and c["imu_out_of_order"] == 2
-    up = f.add_frame(0, events[-2][2] if events[-2][0] == "frame" else [], None)
-    assert not up.accepted
+    dets = next(ev for ev in reversed(events) if ev[0] == "frame")[2]
+    assert dets
+    too_old = c["frames_too_old"]
+    up = f.add_frame(0, dets, None)  # older than the history kept
+    assert not up.accepted and up.reason == "too_old"
+    assert f.status()["counts"]["frames_too_old"] == too_old + 1
 
 
 def test_imu_only_mode_and_roll_pitch_attitude():
