@@ -8,14 +8,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import requests
 
 from app.runtime import Runtime
 from app.server import create_app, create_wsgi_server
-from calibration_store.schema import Calibration, TagMap
 from calibration_store.store import CalibrationStore
-from drivers.sources import CalibLevels, Frame, ImuSample
+from drivers.sim.rig import SimRig
 
 TOKEN = "test-token-0123456789abcdef"
 
@@ -26,73 +24,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class FakeBno055:
-    """Stands in for ``runtime.imu_device()`` where the source has no (emulated) chip."""
-
-    def __init__(self):
-        self.offsets = bytes(range(22))
-        self.written: list[bytes] = []
-        self.levels = CalibLevels(3, 3, 3, 3)
-
-    def calibration_levels(self) -> CalibLevels:
-        return self.levels
-
-    def get_offsets(self) -> bytes:
-        return self.offsets
-
-    def set_offsets(self, b: bytes) -> None:
-        self.written.append(bytes(b))
-
-
-class PacedFakeRig:
-    """A minimal real-time rig (100 Hz IMU at rest, 30 fps noise frames), used only if the
-    simulator is not importable. Frames carry a ground truth so truth fields are exercised."""
-
-    def __init__(self, duration_s: float | None = None):
-        from fusion.geometry import Pose
-
-        self.calibration = Calibration()
-        self.tagmap = TagMap()
-        self._closed = threading.Event()
-        self._duration = duration_s
-        self._rng = np.random.default_rng(0)
-        self._truth = Pose(np.eye(3), np.array([0.0, 0.0, 1.5]))
-        self.device = FakeBno055()
-
-    def imu_device(self):
-        return self.device
-
-    def events(self):
-        t0 = time.monotonic_ns()
-        n_imu = n_frame = 0
-        while not self._closed.is_set():
-            t = time.monotonic_ns()
-            if self._duration is not None and (t - t0) / 1e9 > self._duration:
-                return
-            while t0 + n_imu * 10_000_000 <= t:
-                n_imu += 1
-                yield ImuSample(t_ns=t0 + n_imu * 10_000_000, accel=np.array([0.0, 0.0, 9.81]),
-                                gyro=np.zeros(3), mag=np.array([20.0, 0.0, -40.0]),
-                                gravity=np.array([0.0, 0.0, 9.81]), calib=CalibLevels(3, 3, 3, 3))
-            if t0 + n_frame * 33_333_333 <= t:
-                n_frame += 1
-                img = self._rng.integers(0, 255, (480, 640), dtype=np.uint8)
-                yield Frame(t_ns=t, image=img, seq=n_frame, T_world_cam_true=self._truth)
-            time.sleep(0.004)
-
-    def status(self) -> dict:
-        return {"state": "running", "kind": "fake"}
-
-    def close(self) -> None:
-        self._closed.set()
-
-
-def make_rig(scenario: str = "tank", seed: int = 0):
-    """The simulated rig in real time (the fallback fake only while the simulator is missing)."""
-    try:
-        from drivers.sim.rig import SimRig
-    except ImportError:
-        return PacedFakeRig()
+def make_rig(scenario: str = "tank", seed: int = 0) -> SimRig:
+    """The simulated rig in real time."""
     return SimRig(scenario, seed=seed, realtime=True)
 
 

@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
-import replay_fixtures as fx  # noqa: E402
 
 from app.cli import main  # noqa: E402
 
@@ -26,14 +25,10 @@ def _port() -> int:
 
 
 def _source_recording(path: Path) -> None:
-    """A 3 s simulated dive (tags in view, so the filter publishes poses); synthetic if no simulator."""
-    try:
-        from drivers.sim.rig import SimRig
-    except ImportError:
-        fx.write(path, fx.events(3.0, shape=(120, 160)))
-        return
+    """A 3 s simulated dive (tags in view, so the filter publishes poses)."""
     from app.commands.simulate import write_sim_events
     from app.recorder import Recorder
+    from drivers.sim.rig import SimRig
 
     rig = SimRig("tank", seed=0, duration_s=3.0, fps=10.0)  # light on CPU: the server replays it live
     rec = Recorder(path, rig.calibration, rig.tagmap, image_format="png", blocking=True, min_free_bytes=0)
@@ -115,7 +110,6 @@ def test_record_start_stop_list_download(server, capsys, tmp_path, monkeypatch):
 
 
 def test_pose_follow_from_the_server(server, capsys):
-    pytest.importorskip("drivers.sim.rig")
     url, _, _ = server
     code, out = _run(capsys, url, "pose", "--follow", "--count", "2")
     assert code == 0 and len(out) == 2 and all("fused" in o and "tag" in o for o in out)

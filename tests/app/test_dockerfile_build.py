@@ -122,7 +122,6 @@ def test_dockerignore_keeps_the_context_small():
 @pytest.mark.timeout(120)
 def test_entry_command_and_health_check_run_directly(tmp_path, port):
     """`seapose serve` with the image's options (sim source: no sensors here) answers the health check."""
-    pytest.importorskip("drivers.sim.rig", reason="the simulated rig is not in the tree yet")
     seapose = Path(sys.executable).parent / "seapose"
     argv = _exec_form("ENTRYPOINT") + _exec_form("CMD")
     argv = [str(seapose) if a == "seapose" else a for a in argv]

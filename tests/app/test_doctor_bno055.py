@@ -8,8 +8,7 @@ from doctor_fixtures import BOOT_FIXTURES, problems, run_json
 from app.doctor.bno055 import check_bno055
 from app.doctor.context import DoctorContext
 from app.doctor.result import Status
-
-emulator = pytest.importorskip("drivers.bno055.emulator")
+from drivers.bno055 import emulator  # noqa: E402
 
 
 @pytest.fixture

@@ -82,7 +82,8 @@ def test_csv_tables(recording, tmp_path, capsys):
 
 
 def test_rrd_opens_with_rerun_reader(recording, tmp_path, capsys):
-    rc = pytest.importorskip("rerun.chunk")
+    import rerun.chunk as rc
+
     path, n_frames, _ = recording
     out = tmp_path / "e.rrd"
     code, res = _export(capsys, path, "--rrd", out)

@@ -9,8 +9,6 @@ import pytest
 
 from app.cli import main
 
-pytest.importorskip("drivers.sim.rig")
-
 DURATION = "3"
 
 

@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 from live_server_fixtures import start_live_server
 
+from drivers.sim.rig import SimRig
+
 
 def _sim_rig():
-    try:
-        from drivers.sim.rig import SimRig
-    except ImportError:
-        pytest.skip("the simulated rig (drivers.sim.rig) is not in the tree yet")
     return SimRig("bench", seed=0, realtime=True)
 
 

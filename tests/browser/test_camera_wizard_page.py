@@ -33,7 +33,6 @@ def _free_port() -> int:
 def server(tmp_path):
     if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
         pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
-    pytest.importorskip("playwright.sync_api")
     from app.server import create_app, create_wsgi_server
     from calibration_store.store import CalibrationStore
 

@@ -135,10 +135,8 @@ def test_small_screen_shows_the_top_down_plot(with_3d, tmp_path):
 
 def test_pose_changes_on_the_page_with_the_simulated_rig(tmp_path):
     """With the simulator: the page's tag-based pose values change over time."""
-    try:
-        from drivers.sim.rig import SimRig
-    except ImportError:
-        pytest.skip("the simulated rig (drivers.sim.rig) is not in the tree yet")
+    from drivers.sim.rig import SimRig
+
     srv = start_live_server(tmp_path / "cfg", rig=SimRig("bench", seed=0, realtime=True))
     try:
         with browser_page(tmp_path) as (page, seen):

@@ -81,7 +81,6 @@ def test_frames_from_the_sim_and_imu_through_the_uart():
 
 
 def test_with_the_real_simulated_rig():
-    pytest.importorskip("drivers.sim.rig")
     rig = SimUartRig("tank", seed=1, duration_s=2.0, boot_s=0.1)
     try:
         n_frames = n_imu = 0

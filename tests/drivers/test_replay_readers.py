@@ -52,7 +52,8 @@ def test_mcap_reader_sees_and_decodes_every_channel(full):
 
 
 def test_rerun_mcap_reader_sees_every_channel(full):
-    rc = pytest.importorskip("rerun.chunk")
+    import rerun.chunk as rc
+
     reader = rc.McapReader(full)
     info = reader.info()
     counts = {c.topic: c.message_count for c in info.channels}
@@ -65,7 +66,8 @@ def test_rerun_mcap_reader_sees_every_channel(full):
 
 
 def test_rerun_recovers_a_cut_short_recording(full, tmp_path):
-    rc = pytest.importorskip("rerun.chunk")
+    import rerun.chunk as rc
+
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size * 3 // 4])
     info = rc.McapReader(cut, recover=True).info()

@@ -5,14 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
+from drivers.sim import rig as sim_rig  # noqa: E402
 from fusion.detect import DetectorOptions, TagDetector
 from fusion.filter import FilterOptions, PoseFilter
 from fusion.geometry import rotation_angle
 from fusion.tag_pose import estimate_camera_pose
-
-sim_rig = pytest.importorskip("drivers.sim.rig")
 
 
 def test_short_tank_run_is_accurate_and_consistent():
