@@ -252,6 +252,7 @@ class _Entry:
     P: np.ndarray | None = None
     q_att: np.ndarray | None = None  # a BNO055 attitude applied here
     frame: tuple | None = None  # (observations, tag_pose) applied here
+    imu: bool = True  # a real IMU sample (False: a point made at a frame's time)
 
 
 class PoseFilter:
@@ -303,7 +304,8 @@ class PoseFilter:
             self._counts["imu_out_of_order"] += 1
             return
         if self._hist and t <= self._hist[-1].t_ns:
-            self._counts["imu_out_of_order"] += 1
+            if not self._insert_late_imu(t, a, w):
+                self._counts["imu_out_of_order"] += 1
             return
         self._counts["imu"] += 1
         e = _Entry(t, a, w)
@@ -319,6 +321,22 @@ class PoseFilter:
             e.x, e.P = self._step(prev, e)
             self._maybe_attitude(e, sample)
         self._append(e)
+
+    def _insert_late_imu(self, t: int, a: np.ndarray, w: np.ndarray) -> bool:
+        """A sample older than frame points placed after the newest sample (a frame exposed ahead
+        of the IMU): put it before them, let them hold its readings, re-propagate. False when the
+        sample is simply out of order (older than another sample)."""
+        k = bisect.bisect_left(self._times, t)  # the first point at or after t
+        if k == 0 or self._times[k] == t or any(h.imu for h in self._hist[k:]):
+            return False
+        self._counts["imu"] += 1
+        self._hist.insert(k, _Entry(t, a, w))
+        self._times.insert(k, t)
+        for h in self._hist[k + 1:]:
+            h.accel, h.gyro = a, w
+        if self._hist[k - 1].x is not None:
+            self._repropagate(k - 1)
+        return True
 
     def _step(self, prev: _Entry, e: _Entry) -> tuple[NominalState, np.ndarray]:
         dt = (e.t_ns - prev.t_ns) * 1e-9
@@ -466,7 +484,7 @@ class PoseFilter:
     def _entry_between(self, k: int, t: int) -> _Entry:
         """A new entry at ``t`` after history entry ``k``: readings interpolated, state propagated."""
         prev = self._hist[k]
-        e = _Entry(t, *readings_at(prev, self._next(k), t))
+        e = _Entry(t, *readings_at(prev, self._next(k), t), imu=False)
         e.x, e.P = self._step(prev, e)
         return e
 
@@ -516,7 +534,7 @@ class PoseFilter:
             accel = self._hist[0].accel if self._hist else np.array([0.0, 0.0, o.noise.gravity])
             gyro = self._hist[0].gyro if self._hist else np.zeros(3)
             keep_from = 0
-        e = _Entry(t, accel, gyro, x, P)
+        e = _Entry(t, accel, gyro, x, P, imu=not self._hist or self._hist[-1].t_ns == t)
         self._hist = [e] + [h for h in self._hist[keep_from:] if h.t_ns > t]
         for h in self._hist[1:]:
             h.frame, h.q_att = None, None

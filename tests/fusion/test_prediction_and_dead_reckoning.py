@@ -76,3 +76,29 @@ def test_one_bad_tag_is_gated_alone():
     res = tag_corner_update(x, P, corner_observations(dets, tagmap), camera, ext.T_imu_cam, CornerNoise(0.5))
     assert res.accepted and res.n_rejected_tags == 1
     assert res.n_tags == len(tagmap.tags) - 1 and res.n_corners == 4 * res.n_tags
+
+
+def test_a_frame_ahead_of_the_imu_loses_no_sample():
+    """IMU to 1.0 s, then a frame exposed at 1.045 s, then the IMU samples of 1.01-1.04 s: they go in
+    before the frame's point, which is re-applied on them."""
+    sc = Scenario(duration_s=3.0, seed=1)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext)
+    for ev in events:
+        t = ev[1].t_ns if ev[0] == "imu" else ev[1]
+        if t > 1.0e9:
+            break
+        f.add_imu(ev[1]) if ev[0] == "imu" else f.add_frame(ev[1], ev[2], ev[3])
+    ahead = min((ev for ev in events if ev[0] == "frame" and ev[1] > 1.04e9), key=lambda ev: ev[1])
+    up = f.add_frame(ahead[1], ahead[2], ahead[3])
+    assert up.accepted and up.latency_s < 0
+    n_imu = f.status()["counts"]["imu"]
+    later = [ev[1] for ev in events if ev[0] == "imu" and 1.0e9 < ev[1].t_ns < 1.5e9]
+    for s in later:
+        f.add_imu(s)
+    c = f.status()["counts"]
+    assert c["imu_out_of_order"] == 0 and c["imu"] == n_imu + len(later)
+    f.add_imu(later[2])  # a true repeat is still out of order
+    assert f.status()["counts"]["imu_out_of_order"] == 1
+    e = f.estimate_at(ahead[1])
+    assert np.linalg.norm(e.T_world_cam.t - ahead[4].t) < 0.01
