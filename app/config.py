@@ -152,9 +152,8 @@ class TagsConfig:
     family: str = setting("tag36h11", "AprilTag family", choices=("tag36h11",))
     map: Path | None = setting(None, "tag map file (seapose.tagmap/1)",
                                derived=f"<paths.config_dir>/{TAGMAP_FILE}")
-    tracking: bool = setting(True, "seapose serve: search only around the tags the filter predicts, the "
-                             "whole frame now and then (off: every frame whole, so unmapped tags show "
-                             "in each)")
+    tracking: bool = setting(True, "search only around the tags the filter predicts, the whole frame "
+                             "now and then (off: every frame whole, so unmapped tags show in each)")
 
 
 @dataclass(frozen=True)

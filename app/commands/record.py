@@ -31,13 +31,9 @@ def add_arguments(p) -> None:
     p.add_argument("--image-format", choices=("png", "jpeg"), default=None,
                    help="frame compression (default: jpeg; the pipeline sees the decoded pixels either way)")
     p.add_argument("--force", action="store_true", help="overwrite FILE.mcap if it exists")
-
-
-def pipeline_options():
-    """The options ``record`` and ``replay`` both run the pipeline with."""
-    from app.pipeline import PipelineOptions
-
-    return PipelineOptions(dead_reckoning=True)
+    p.add_argument("--config", type=Path, default=None,
+                   help="config.toml (ports, calibration and tag map files, [filter]; default: in the "
+                        "config dir)")
 
 
 def as_recorded(calibration, tagmap):
@@ -52,11 +48,14 @@ def as_recorded(calibration, tagmap):
 
 
 def run(args) -> int:
+    from app.commands.serve import open_configured_source, pipeline_options
+    from app.config import ConfigError, load_config
     from app.exporters.tum import tum_line
     from app.pipeline import Pipeline
     from app.recorder import Recorder, RecorderError
     from drivers import recording_format as rf
-    from drivers.registry import SourceError, open_rig
+    from drivers.errors import DriverError
+    from drivers.registry import SourceError
     from drivers.sources import Frame
 
     if not args.duration > 0:
@@ -73,9 +72,15 @@ def run(args) -> int:
         return 2
     image_format = args.image_format or "jpeg"
     try:
-        rig = open_rig(args.source, seed=args.seed, realtime=args.realtime or kind == "live",
-                       duration_s=args.duration if kind == "sim" else None)
-    except (SourceError, OSError, KeyError, ValueError) as exc:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        print(f"seapose record: {exc}", file=sys.stderr)
+        return 2
+    try:
+        rig, _, _ = open_configured_source(cfg, args.source, seed=args.seed,
+                                           realtime=args.realtime or kind == "live",
+                                           duration_s=args.duration if kind == "sim" else None)
+    except (SourceError, DriverError, OSError, KeyError, ValueError) as exc:
         print(f"seapose record: cannot open source {args.source!r}: {exc}", file=sys.stderr)
         return 1
     calibration, tagmap = as_recorded(rig.calibration, rig.tagmap)
@@ -86,7 +91,7 @@ def run(args) -> int:
         rig.close()
         print(f"seapose record: {exc}", file=sys.stderr)
         return 1
-    pipe = Pipeline(calibration, tagmap, pipeline_options())
+    pipe = Pipeline(calibration, tagmap, pipeline_options(cfg, dead_reckoning=True))
     truth = getattr(rig, "ground_truth", None)
     tum = open(args.out_tum, "w", encoding="ascii") if args.out_tum else None  # noqa: SIM115
     wall0 = time.perf_counter()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -15,16 +16,25 @@ def add_arguments(p) -> None:
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument("--out-tum", metavar="FILE", help="causal fused T_world_cam, one line a frame (TUM)")
     p.add_argument("--report", metavar="DIR", help="accuracy report (plots, tables) when ground truth exists")
+    p.add_argument("--config", type=Path, default=None,
+                   help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
+                        "config dir; the calibration and tag map are the recording's)")
     p.add_argument("--speed", type=float, default=None,
                    help="pace the replay (1.0 = real time); default: as fast as possible")
 
 
 def run(args) -> int:
-    from app.commands.record import pipeline_options
+    from app.commands.serve import pipeline_options
+    from app.config import ConfigError, load_config
     from app.pipeline import run_headless
     from drivers.recording_format import RecordingError
     from drivers.replay import ReplayRig
 
+    try:
+        options = pipeline_options(load_config(args.config), dead_reckoning=True)
+    except ConfigError as exc:
+        print(f"seapose replay: {exc}", file=sys.stderr)
+        return 2
     try:
         rig = ReplayRig(args.file, speed=args.speed)
     except (RecordingError, ValueError) as exc:
@@ -34,7 +44,7 @@ def run(args) -> int:
         print(f"seapose replay: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
-        result = run_headless(rig, options=pipeline_options(), out_tum=args.out_tum, report_dir=args.report)
+        result = run_headless(rig, options=options, out_tum=args.out_tum, report_dir=args.report)
     finally:
         rig.close()
         rig.recording.close()

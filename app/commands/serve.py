@@ -29,9 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _ATTITUDE = {"none": "off", "roll_pitch": "roll_pitch", "roll_pitch_yaw": "full"}
 
 
-def pipeline_options(cfg):
+def pipeline_options(cfg, *, dead_reckoning: bool = False):
     """The pipeline's options from the ``[filter]`` section (unset keys keep the filter's defaults)
-    and ``tags.tracking``."""
+    and ``tags.tracking``: the same for ``serve``, ``record`` and ``replay`` (which also
+    dead-reckon, ``dead_reckoning``, for the evaluation)."""
     from dataclasses import replace
 
     from app.pipeline import PipelineOptions
@@ -50,7 +51,8 @@ def pipeline_options(cfg):
     if f.attitude_source is not None:
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking))
+    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking),
+                           dead_reckoning=dead_reckoning)
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -69,6 +71,32 @@ def _overrides(args: argparse.Namespace) -> dict:
     return o
 
 
+def open_configured_source(cfg, source: str, **overrides):
+    """The rig named by ``source`` with what the configuration says: the calibration file (unless it
+    is the default), the tag map file for ``live`` and ``replay`` (the simulators bring their own),
+    ports and camera settings; ``overrides`` replace ``cfg.rig_options()`` entries.
+
+    Returns
+    -------
+    (rig, calibration store, its ``LoadResult``)
+    """
+    from calibration_store.store import CalibrationStore, TagMapStore
+    from drivers.registry import open_rig, parse_source
+
+    kind, _ = parse_source(source)
+    cal_store = CalibrationStore(Path(cfg.paths.calibration))
+    res = cal_store.load()
+    tagmap = None
+    if kind in ("live", "replay"):
+        tm_res = TagMapStore(Path(cfg.tags.map)).load()
+        if not tm_res.ok:
+            log.error("%s", tm_res.error)
+        tagmap = None if tm_res.is_default else tm_res.tagmap
+    rig = open_rig(source, calibration=None if res.is_default else res.calibration, tagmap=tagmap,
+                   **{**cfg.rig_options(), **overrides})
+    return rig, cal_store, res
+
+
 def build(args: argparse.Namespace):
     """Load the configuration, open the source, start the runtime and build the app.
 
@@ -78,27 +106,15 @@ def build(args: argparse.Namespace):
     ``app.config.Config``.
     """
     from app.config import load_config
-    from app.runtime import Runtime
+    from app.runtime import Runtime, RuntimeOptions
     from app.server import create_app
-    from calibration_store.store import CalibrationStore, TagMapStore
-    from drivers.registry import open_rig, parse_source
+    from calibration_store.store import TagMapStore
+    from drivers.registry import parse_source
 
     cfg = load_config(args.config, overrides=_overrides(args))
     config_dir = Path(cfg.paths.config_dir)
     source = cfg.source_spec
-    kind, _ = parse_source(source)
-    cal_store = CalibrationStore(Path(cfg.paths.calibration))
-    res = cal_store.load()
-    tm_store = TagMapStore(Path(cfg.tags.map))
-    tagmap = None
-    if kind in ("live", "replay"):
-        tm_res = tm_store.load()
-        if not tm_res.ok:
-            log.error("%s", tm_res.error)
-        tagmap = None if tm_res.is_default else tm_res.tagmap
-    rig = open_rig(source, calibration=None if res.is_default else res.calibration, tagmap=tagmap,
-                   **cfg.rig_options())
-    from app.runtime import RuntimeOptions
+    rig, cal_store, res = open_configured_source(cfg, source)
 
     runtime = Runtime(rig, store=cal_store, calibration_error=res.error,
                       options=RuntimeOptions(pipeline=pipeline_options(cfg),
@@ -118,8 +134,8 @@ def build(args: argparse.Namespace):
         "SEAPOSE_CONFIG": cfg,
     }, runtime=runtime)
     # The simulator draws its own world: tag-map edits then stay in memory (shown as not persistent).
-    if kind == "live":
-        app.extensions["seapose.tagmap_store"] = tm_store
+    if parse_source(source)[0] == "live":
+        app.extensions["seapose.tagmap_store"] = TagMapStore(Path(cfg.tags.map))
     viz = None
     if viser_port:
         from app.viz3d import Viz3D
@@ -139,11 +155,12 @@ def build(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from app.config import ConfigError
     from app.server import create_wsgi_server
+    from drivers.errors import DriverError
     from drivers.registry import SourceError
 
     try:
         app, runtime, viz, cfg = build(args)
-    except (ConfigError, SourceError, OSError) as exc:
+    except (ConfigError, SourceError, DriverError, OSError) as exc:
         log.error("cannot start: %s", exc)
         return 2
     try:

@@ -75,3 +75,22 @@ def test_simulate_writes_ground_truth(tmp_path, capsys):
     assert main(["simulate", "--duration", "3", "--out", str(out)]) == 2  # exists, no --force
     assert main(["replay", str(out)]) == 0
     assert "accuracy" in _last_json(capsys)
+
+
+def test_live_record_uses_the_configured_tag_map_and_ports(tmp_path, monkeypatch, capsys):
+    """`record --source live` opens the rig as `serve` does: with the tag map file and the [imu] and
+    [camera] settings. Here there is no camera, so it stops there, with a message, not a traceback."""
+    from drivers.sim.rig import SimRig
+
+    cfg_dir = tmp_path / "cfg"
+    cfg_dir.mkdir()
+    monkeypatch.setenv("SEAPOSE_CONFIG_DIR", str(cfg_dir))
+    monkeypatch.setenv("SEAPOSE_CAMERA_DEVICE", str(tmp_path / "no-such-camera"))
+    out = tmp_path / "live.mcap"
+    assert main(["record", "--source", "live", "--duration", "1", "--out", str(out)]) == 1
+    assert "needs a tag map" in capsys.readouterr().err
+    (cfg_dir / "tagmap.json").write_text(json.dumps(SimRig("tank", realtime=False).tagmap.to_dict()))
+    assert main(["record", "--source", "live", "--duration", "1", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "cannot open source 'live'" in err and "tag map" not in err and "no-such-camera" in err
+    assert not out.exists()
