@@ -9,7 +9,7 @@ log = logging.getLogger(__name__)
 
 BEARER = [{"bearer": []}]
 
-_ERR = {"description": "error",
+ERROR = {"description": "error",
         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
 _ANY_OBJ = {"type": "object", "additionalProperties": True}
 
@@ -18,13 +18,14 @@ def _json(desc: str, schema: dict | None = None) -> dict:
     return {"description": desc, "content": {"application/json": {"schema": schema or _ANY_OBJ}}}
 
 
-def _op(summary: str, *, tag: str, ok: dict | None = None, auth: bool = False, params: list | None = None,
-        body: dict | None = None, codes: tuple[int, ...] = (), op_id: str) -> dict:
+def operation(summary: str, *, tag: str, ok: dict | None = None, auth: bool = False,
+              params: list | None = None, body: dict | None = None, codes: tuple[int, ...] = (),
+              op_id: str) -> dict:
     responses: dict = {"200": ok or _json("OK")}
     for c in codes:
-        responses[str(c)] = _ERR
+        responses[str(c)] = ERROR
     if auth:
-        responses["401"] = _ERR
+        responses["401"] = ERROR
     op: dict = {"summary": summary, "operationId": op_id, "tags": [tag], "responses": responses}
     if auth:
         op["security"] = BEARER
@@ -70,89 +71,90 @@ _QUALITY = _q("quality", {"type": "integer", "minimum": 10, "maximum": 100}, "JP
 
 def _paths() -> dict:
     return {
-        "/api/v1/pose": {"get": _op(
+        "/api/v1/pose": {"get": operation(
             "Latest camera pose T_world_cam: fused (EKF), tag-only, and ground truth when simulated",
             tag="pose", op_id="getPose", ok=_json("pose", {"type": "object", "properties": {
                 "fused": _POSE, "tag": _POSE, "truth": _POSE,
                 "truth_error": {"type": ["object", "null"]}}}), codes=(503,))},
-        "/api/v1/detections": {"get": _op("Tag detections of the latest frame (corners TL,TR,BR,BL, px)",
-                                          tag="pose", op_id="getDetections", codes=(503,))},
-        "/api/v1/imu": {"get": _op("Latest BNO055 sample (the /imu record of DESIGN.md)", tag="imu",
+        "/api/v1/detections": {"get": operation(
+            "Tag detections of the latest frame (corners TL,TR,BR,BL, px)", tag="pose", op_id="getDetections",
+            codes=(503,))},
+        "/api/v1/imu": {"get": operation("Latest BNO055 sample (the /imu record of DESIGN.md)", tag="imu",
                                    op_id="getImu", codes=(503,))},
-        "/api/v1/status": {"get": _op(
+        "/api/v1/status": {"get": operation(
             "Health: per component state/rate/errors, filter, telemetry, streams, warnings",
             tag="status", op_id="getStatus")},
-        "/api/v1/telemetry": {"get": _op("CPU, memory, temperature and disk of the host", tag="status",
+        "/api/v1/telemetry": {"get": operation("CPU, memory, temperature and disk of the host", tag="status",
                                          op_id="getTelemetry")},
-        "/api/v1/info": {"get": _op("Server set-up for clients: auth mode, 3D view port, features",
+        "/api/v1/info": {"get": operation("Server set-up for clients: auth mode, 3D view port, features",
                                     tag="status", op_id="getInfo")},
-        "/api/v1/auth/check": {"post": _op("Check a bearer token (200 when right)", tag="status",
+        "/api/v1/auth/check": {"post": operation("Check a bearer token (200 when right)", tag="status",
                                            op_id="checkAuth", auth=True)},
-        "/api/v1/stream": {"get": _op(
+        "/api/v1/stream": {"get": operation(
             "Server-sent events: pose (<=10/s), imu (<=10/s), detections (<=5/s), status (1/s)",
             tag="streams", op_id="getStream",
             ok={"description": "event stream",
                 "content": {"text/event-stream": {"schema": {"type": "string"}}}},
             params=[_q("events", {"type": "string"}, "comma-separated subset of pose,imu,detections,status"),
                     _MAX_S], codes=(400, 503))},
-        "/api/v1/camera.mjpg": {"get": _op(
+        "/api/v1/camera.mjpg": {"get": operation(
             "MJPEG video with overlays (multipart/x-mixed-replace)", tag="camera", op_id="getCameraMjpeg",
             ok={"description": "MJPEG stream",
                 "content": {"multipart/x-mixed-replace": {"schema": {"type": "string"}}}},
             params=[_q("fps", {"type": "number", "minimum": 0.5, "maximum": 30}, "most frames a second"),
                     _OVERLAY, _QUALITY, _MAX_S], codes=(400, 503))},
-        "/api/v1/camera.jpg": {"get": _op(
+        "/api/v1/camera.jpg": {"get": operation(
             "The latest frame as one JPEG", tag="camera", op_id="getCameraJpeg",
             ok={"description": "JPEG", "content": {"image/jpeg": {"schema": {"type": "string"}}}},
             params=[_OVERLAY, _QUALITY], codes=(400, 503))},
         "/api/v1/calibration": {
-            "get": _op("calibration.json in force, and whether the file on disk was refused",
+            "get": operation("calibration.json in force, and whether the file on disk was refused",
                        tag="calibration", op_id="getCalibration", codes=(503,)),
-            "put": _op("Upload calibration.json (seapose.calibration/1 or Adafruit's 22 offsets): "
+            "put": operation("Upload calibration.json (seapose.calibration/1 or Adafruit's 22 offsets): "
                        "validated, saved atomically with history, put in force",
                        tag="calibration", op_id="putCalibration", auth=True, body=_DOC_BODY,
                        codes=(400, 409, 413, 415, 503))},
-        "/api/v1/calibration/download": {"get": _op(
+        "/api/v1/calibration/download": {"get": operation(
             "calibration.json in force, as a download", tag="calibration", op_id="downloadCalibration",
             codes=(503,))},
-        "/api/v1/calibration/history": {"get": _op(
+        "/api/v1/calibration/history": {"get": operation(
             "Previous calibration.json versions, newest first", tag="calibration",
             op_id="getCalibrationHistory", codes=(503,))},
-        "/api/v1/calibration/history/{entry_id}/restore": {"post": _op(
+        "/api/v1/calibration/history/{entry_id}/restore": {"post": operation(
             "Put a previous calibration.json back in force", tag="calibration", op_id="restoreCalibration",
             auth=True, params=[_ENTRY_ID], codes=(404, 409, 503))},
         "/api/v1/tagmap": {
-            "get": _op("Tag map in force", tag="tagmap", op_id="getTagmap", codes=(503,)),
-            "put": _op("Upload tagmap.json (validated, saved with history)", tag="tagmap", op_id="putTagmap",
-                       auth=True, body=_DOC_BODY, codes=(400, 409, 413, 415, 503))},
-        "/api/v1/tagmap/tags": {"post": _op(
+            "get": operation("Tag map in force", tag="tagmap", op_id="getTagmap", codes=(503,)),
+            "put": operation("Upload tagmap.json (validated, saved with history)", tag="tagmap",
+                             op_id="putTagmap", auth=True, body=_DOC_BODY, codes=(400, 409, 413, 415, 503))},
+        "/api/v1/tagmap/tags": {"post": operation(
             "Add a tag", tag="tagmap", op_id="addTag", auth=True, body=_TAG_BODY,
             codes=(400, 409, 415, 503))},
         "/api/v1/tagmap/tags/{tag_id}": {
-            "patch": _op("Edit a tag's size and/or pose", tag="tagmap", op_id="editTag", auth=True,
+            "patch": operation("Edit a tag's size and/or pose", tag="tagmap", op_id="editTag", auth=True,
                          params=[_TAG_ID], body=_TAG_BODY, codes=(400, 404, 415, 503)),
-            "delete": _op("Remove a tag", tag="tagmap", op_id="deleteTag", auth=True, params=[_TAG_ID],
+            "delete": operation("Remove a tag", tag="tagmap", op_id="deleteTag", auth=True, params=[_TAG_ID],
                           codes=(400, 404, 503))},
-        "/api/v1/tagmap/history": {"get": _op("Previous tag maps, newest first", tag="tagmap",
+        "/api/v1/tagmap/history": {"get": operation("Previous tag maps, newest first", tag="tagmap",
                                               op_id="getTagmapHistory")},
-        "/api/v1/tagmap/history/{entry_id}/restore": {"post": _op(
+        "/api/v1/tagmap/history/{entry_id}/restore": {"post": operation(
             "Put a previous tag map back in force", tag="tagmap", op_id="restoreTagmap", auth=True,
             params=[_ENTRY_ID], codes=(404, 409, 503))},
-        "/api/v1/wizards/imu": {"get": _op(
+        "/api/v1/wizards/imu": {"get": operation(
             "BNO055 wizard state: steps, levels and history, faces done, attitude, warnings",
             tag="imu wizard", op_id="getImuWizard", auth=True, codes=(503,))},
-        "/api/v1/wizards/imu/start": {"post": _op("Start the wizard over", tag="imu wizard",
+        "/api/v1/wizards/imu/start": {"post": operation("Start the wizard over", tag="imu wizard",
                                                   op_id="startImuWizard", auth=True, codes=(503,))},
-        "/api/v1/wizards/imu/straighten": {"post": _op(
+        "/api/v1/wizards/imu/straighten": {"post": operation(
             "Zero the displayed attitude at the current orientation", tag="imu wizard",
             op_id="straightenImu", auth=True, codes=(409, 503))},
-        "/api/v1/wizards/imu/save": {"post": _op(
+        "/api/v1/wizards/imu/save": {"post": operation(
             "Read the 22 BNO055 offsets and save them into calibration.json", tag="imu wizard",
             op_id="saveImuCalibration", auth=True, codes=(409, 503))},
-        "/api/v1/wizards/imu/load": {"post": _op(
+        "/api/v1/wizards/imu/load": {"post": operation(
             "Write the saved offsets back into the BNO055", tag="imu wizard", op_id="loadImuCalibration",
             auth=True, codes=(409, 503))},
-        "/api/v1/openapi.json": {"get": _op("This document", tag="docs", op_id="getOpenapi")},
+        "/api/v1/openapi.json": {"get": operation("This document", tag="docs", op_id="getOpenapi")},
     }
 
 
@@ -194,12 +196,12 @@ def build_document(app, extra_modules: tuple[str, ...] = ()) -> dict:
             op = {"summary": f"{rule.endpoint} (no schema published by its module)",
                   "operationId": rule.endpoint.replace(".", "_") + "_" + m.lower(),
                   "tags": [rule.endpoint.split(".")[0]], "x-undocumented": True,
-                  "responses": {"200": _json("OK"), "400": _ERR, "404": _ERR, "409": _ERR, "503": _ERR}}
+                  "responses": {"200": _json("OK"), "400": ERROR, "404": ERROR, "409": ERROR, "503": ERROR}}
             if params:
                 op["parameters"] = params
             if m in ("POST", "PUT", "PATCH", "DELETE"):
                 op["security"] = BEARER
-                op["responses"]["401"] = _ERR
+                op["responses"]["401"] = ERROR
             paths.setdefault(p, {})[m.lower()] = op
     return {
         "openapi": "3.1.0",

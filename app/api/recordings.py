@@ -10,6 +10,7 @@ from pathlib import Path
 from flask import Blueprint, abort, current_app, jsonify, request, send_file
 
 from app.api import get_runtime
+from app.openapi import BEARER, ERROR
 
 log = logging.getLogger(__name__)
 
@@ -150,8 +151,6 @@ def download_recording(name: str):
                      conditional=True, max_age=0)
 
 
-_ERR = {"description": "error",
-        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
 _OBJ = {"description": "OK", "content": {"application/json": {"schema": {"type": "object",
                                                                         "additionalProperties": True}}}}
 _NAME = {"name": "name", "in": "path", "required": True, "schema": {"type": "string"},
@@ -161,21 +160,21 @@ _NAME = {"name": "name", "in": "path", "required": True, "schema": {"type": "str
 OPENAPI_PATHS: dict = {
     "/api/v1/recordings": {
         "post": {"summary": "Start recording to MCAP (name optional)", "operationId": "startRecording",
-                 "tags": ["recordings"], "security": [{"bearer": []}],
+                 "tags": ["recordings"], "security": BEARER,
                  "requestBody": {"required": False, "content": {"application/json": {"schema": {
                      "type": "object", "additionalProperties": False,
                      "properties": {"name": {"type": "string", "pattern": NAME_RE.pattern}}}}}},
                  "responses": {"201": {"description": "started", "content": _OBJ["content"]},
-                               "400": _ERR, "401": _ERR, "409": _ERR, "415": _ERR, "503": _ERR, "507": _ERR}},
+                               **{str(c): ERROR for c in (400, 401, 409, 415, 503, 507)}}},
         "get": {"summary": "List recordings: name, size, duration, channels", "operationId": "listRecordings",
                 "tags": ["recordings"], "responses": {"200": _OBJ}},
     },
     "/api/v1/recordings/current": {
         "get": {"summary": "Status of the running recording", "operationId": "getCurrentRecording",
-                "tags": ["recordings"], "responses": {"200": _OBJ, "503": _ERR}},
+                "tags": ["recordings"], "responses": {"200": _OBJ, "503": ERROR}},
         "delete": {"summary": "Stop the running recording", "operationId": "stopRecording",
-                   "tags": ["recordings"], "security": [{"bearer": []}],
-                   "responses": {"200": _OBJ, "401": _ERR, "409": _ERR, "503": _ERR}},
+                   "tags": ["recordings"], "security": BEARER,
+                   "responses": {"200": _OBJ, "401": ERROR, "409": ERROR, "503": ERROR}},
     },
     "/api/v1/recordings/{name}": {
         "get": {"summary": "Download a recording", "operationId": "downloadRecording", "tags": ["recordings"],
@@ -183,6 +182,6 @@ OPENAPI_PATHS: dict = {
                 "responses": {"200": {"description": "the MCAP file",
                                       "content": {"application/octet-stream": {"schema": {
                                           "type": "string", "format": "binary"}}}},
-                              "400": _ERR, "404": _ERR}},
+                              "400": ERROR, "404": ERROR}},
     },
 }

@@ -18,6 +18,7 @@ import time
 from flask import Blueprint, Response, abort, current_app, jsonify, request, stream_with_context
 
 from app.api import get_runtime, query_number
+from app.openapi import operation
 from app.streams import StreamLimitReached, _clean, refused_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
@@ -226,9 +227,6 @@ def undistorted_mjpg():
 
 
 # -- OpenAPI (picked up by app.openapi.build_document) ----------------------------------------
-_BEARER = [{"bearerAuth": []}]
-_ERR = {"description": "error", "content": {"application/json": {"schema": {
-    "type": "object", "properties": {"error": {"type": "string"}}, "required": ["error"]}}}}
 _STATE = {"description": "wizard state: state, board, samples, progress (X, Y, size, skew), coverage, "
                          "good_enough, guidance, last verdict, result", "content": {"application/json": {
                              "schema": {"type": "object", "additionalProperties": True}}}}
@@ -251,16 +249,9 @@ _STREAM_Q = [{"name": "fps", "in": "query", "required": False, "schema": {"type"
 
 def _doc(summary: str, op_id: str, *, auth: bool = False, ok: dict = _STATE, body: dict | None = None,
          codes: tuple[int, ...] = (409,), params: list | None = None) -> dict:
-    op: dict = {"summary": summary, "operationId": op_id, "tags": ["camera wizard"],
-                "responses": {"200": ok, **{str(c): _ERR for c in codes}}}
-    if auth:
-        op["security"] = _BEARER
-        op["responses"]["401"] = _ERR
-    if body is not None:
-        op["requestBody"] = {"required": False, "content": {"application/json": {"schema": body}}}
-    if params:
-        op["parameters"] = params
-    return op
+    request = None if body is None else {"required": False, "content": {"application/json": {"schema": body}}}
+    return operation(summary, tag="camera wizard", ok=ok, auth=auth, params=params, body=request,
+                     codes=codes, op_id=op_id)
 
 
 OPENAPI_PATHS = {

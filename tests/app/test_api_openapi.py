@@ -81,7 +81,9 @@ def test_read_routes_are_open(live, doc):
             continue
         r = live.get(path)
         if path.startswith(("/api/v1/recordings", "/api/v1/wizards/camera")):  # other parts' routes
-            assert r.status_code < 500 and r.status_code != 401, f"GET {path}: {r.status_code}"
+            # open, and no crash (a wizard with no frame yet answers its documented 503)
+            assert r.status_code not in (401, 500), f"GET {path}: {r.status_code}"
+            assert str(r.status_code) in op["responses"], f"GET {path}: undocumented {r.status_code}"
         else:
             assert r.status_code in (200, 503), f"GET {path}: {r.status_code}"
 
