@@ -92,12 +92,6 @@ class Pipeline:
         self.n_detections = 0
 
     # -- events -------------------------------------------------------------------------
-    def process(self, event: ImuSample | Frame) -> FrameResult | None:
-        if isinstance(event, Frame):
-            return self.process_frame(event)
-        self.process_imu(event)
-        return None
-
     def process_imu(self, sample: ImuSample) -> None:
         """Propagate the filter(s)."""
         self.n_imu += 1
@@ -181,13 +175,6 @@ class HeadlessResult:
     frames: list[FrameResult]
 
 
-def _tum_line(t_ns: int, pose: Pose) -> str:
-    q = pose.q_wxyz
-    t = pose.t
-    return (f"{t_ns / 1e9:.9f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} "
-            f"{q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}")
-
-
 def run_headless(
     rig: Rig,
     *,
@@ -237,10 +224,12 @@ def run_headless(
     if pipe.filter is not None:
         summary["filter"] = _jsonable(pipe.filter.status())
     if out_tum is not None:
+        from app.exporters.tum import tum_line
+
         with open(out_tum, "w", encoding="ascii") as fh:
             for f in frames:
                 if f.fused_T_world_cam is not None:
-                    fh.write(_tum_line(f.t_ns, f.fused_T_world_cam) + "\n")
+                    fh.write(tum_line(f.t_ns, f.fused_T_world_cam) + "\n")
     if frames and all(f.truth is not None for f in frames):
         summary["accuracy"] = _evaluate(frames, report_dir)
     return HeadlessResult(summary=summary, frames=frames)

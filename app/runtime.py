@@ -51,12 +51,6 @@ class Subscription:
                 self._cv.wait(timeout)
             return self._q.popleft() if self._q else None
 
-    def drain(self) -> list[tuple[str, dict]]:
-        with self._cv:
-            items = list(self._q)
-            self._q.clear()
-            return items
-
     def close(self) -> None:
         self._bus.unsubscribe(self)
         with self._cv:

@@ -46,12 +46,6 @@ class EkfUpdate:
         return self._H @ self._P_prior @ self._H.T + self._R
 
 
-def innovation_stats(P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
-    """``S = H P H^T + R`` (m, m) and ``nis = r^T S^-1 r`` without updating anything."""
-    S = H @ P @ H.T + R
-    return S, float(r @ np.linalg.solve(S, r))
-
-
 # Above this many rows (with a diagonal R) the information form is cheaper: measured 75 vs 90 us
 # at 48 rows and 86 vs 329 us at 96 (where OpenBLAS starts threading the m x m factorisation,
 # which costs milliseconds on a busy 2-core machine); below it the direct form is (53 vs 72 us at 32).

@@ -167,10 +167,6 @@ class FusedEstimate:
     def sigma_velocity_mps(self) -> np.ndarray:
         return np.sqrt(np.clip(np.diag(self.P)[V_SL], 0.0, None))
 
-    @property
-    def P_position(self) -> np.ndarray:
-        return self.P[P_SL, P_SL].copy()
-
     def to_dict(self) -> dict:
         """JSON for ``/api/v1/pose`` (SI units, 1-sigma figures)."""
 
@@ -631,7 +627,7 @@ class PoseFilter:
             return self._entry_estimate(self._hist[k])
         return self._entry_estimate(self._entry_between(k, t))
 
-    def estimate_at(self, t_ns: int, camera_clock: bool = True) -> FusedEstimate | None:
+    def estimate_at(self, t_ns: int) -> FusedEstimate | None:
         """The fused state at ``t_ns`` (a frame's exposure time by default), from the history.
 
         Uses every measurement received so far (so it is causal at the moment of the call); None
@@ -639,7 +635,7 @@ class PoseFilter:
         """
         if not self._initialized:
             return None
-        t = int(t_ns) + (self._offset_ns if camera_clock else 0)
+        t = int(t_ns) + self._offset_ns
         if t > self._hist[-1].t_ns:
             return None
         return self._estimate_at_time(t)

@@ -109,14 +109,5 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     return G @ P @ G.T
 
 
-def symmetrize(P: np.ndarray) -> np.ndarray:
-    return 0.5 * (P + P.T)
-
-
-def rotation_error(R_est: np.ndarray, R_true: np.ndarray) -> np.ndarray:
-    """Right error rotation vector ``log(R_est^T R_true)`` (3,), rad."""
-    return log_so3(R_est.T @ R_true)
-
-
 __all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "DIM", "NominalState", "inject", "difference",
-           "reset_covariance", "symmetrize", "rotation_error", "exp_so3"]
+           "reset_covariance", "exp_so3"]

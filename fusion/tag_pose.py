@@ -23,7 +23,7 @@ import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
 from fusion.detect import Detection
-from fusion.geometry import Pose, exp_so3, skew
+from fusion.geometry import Pose, skew
 
 log = logging.getLogger(__name__)
 
@@ -157,8 +157,3 @@ def estimate_camera_pose(
     rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
                          cov_cam=cov, ambiguity=ambiguity)
-
-
-def perturb(pose: Pose, dtheta: np.ndarray, dp: np.ndarray) -> Pose:
-    """Apply an error [dtheta (right, rad), dp (world, m)] to a pose (the convention of cov_cam)."""
-    return Pose(pose.R @ exp_so3(dtheta), pose.t + dp)

@@ -50,10 +50,7 @@ def stream():
 
         def unsubscribe(sub) -> None:
             hub.add_dropped(int(getattr(sub, "dropped", 0)))
-            if hasattr(sub, "close"):
-                sub.close()
-            else:
-                rt.bus.unsubscribe(sub)
+            sub.close()
 
         gen = sse_events(lambda: rt.bus.subscribe(QUEUE_LEN), unsubscribe, names=names, initial=initial,
                          max_duration_s=max_s or None)

@@ -316,7 +316,4 @@ class WizardPoller:
         except Exception:  # noqa: BLE001 - the wizard thread must not take anything down
             log.exception("IMU wizard feeder stopped")
         finally:
-            if hasattr(sub, "close"):
-                sub.close()
-            else:
-                bus.unsubscribe(sub)
+            sub.close()
