@@ -19,11 +19,12 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
+from app.wizards import save_calibration_parts
 from calibration_store.schema import Calibration, CameraCalibration
 from drivers.sources import Frame
 from fusion.camera_calibration import (
@@ -471,8 +472,7 @@ class CameraWizard:
             camera = CameraCalibration(image_size=r.image_size, K=r.K.copy(), dist=r.dist.copy(),
                                        model="plumb_bob", rms_px=r.rms_px, flip=current.camera.flip,
                                        extra=dict(current.camera.extra))
-            new = replace(current, camera=camera).stamped()
-            path = self.runtime.apply_calibration(new)
+            path, new = save_calibration_parts(self.runtime, camera=camera)
             self._saved = {"path": None if path is None else str(path), "saved_at": new.saved_at,
                            "persisted": path is not None}
             self._state = "accepted"

@@ -18,6 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from app.wizards import save_calibration_parts
 from fusion.geometry import quat_conj, quat_mul, quat_normalize
 
 log = logging.getLogger(__name__)
@@ -224,18 +225,8 @@ class ImuWizard:
         if len(offsets) != 22:
             raise WizardError(f"the BNO055 returned {len(offsets)} offset bytes, expected 22")
         levels = self._device_levels(dev)
-        rt = self.runtime
-        imu = replace(rt.calibration.imu, bno055_offsets=offsets, levels=levels)
-        store = getattr(rt, "store", None)
-        if store is not None and hasattr(store, "update"):
-            # Read-modify-write of the file under its lock: a camera calibration saved meanwhile is kept.
-            path = store.update(imu=imu)
-            res = store.load()
-            cal = res.calibration if res.ok else replace(rt.calibration, imu=imu).stamped()
-            rt.apply_calibration(cal, save=False)
-        else:
-            cal = replace(rt.calibration, imu=imu).stamped()
-            path = rt.apply_calibration(cal, save=True)
+        imu = replace(self.runtime.calibration.imu, bno055_offsets=offsets, levels=levels)
+        path, cal = save_calibration_parts(self.runtime, imu=imu)
         self.last_saved = {"offsets": list(offsets), "levels": levels, "saved_at": cal.saved_at,
                            "path": None if path is None else str(path)}
         log.info("IMU wizard saved BNO055 offsets (levels %s) to %s", levels, path)

@@ -25,6 +25,7 @@ class _Clock:
 class _FakeRuntime:
     def __init__(self, device=None):
         self.calibration = Calibration()
+        self.store = None  # in memory only
         self.bus = Broadcaster()
         self.device = device
         self.rec = None

@@ -8,6 +8,7 @@ import numpy as np
 
 from app.runtime import Runtime
 from app.server import create_app
+from calibration_store.schema import Extrinsics
 from calibration_store.store import CalibrationStore
 from drivers.sim_board import SimBoardCamera, SimBoardRig, operator_script
 
@@ -35,8 +36,12 @@ def test_real_runtime_session_reaches_good_enough_and_saves(tmp_path):
         assert r.status_code == 200, r.get_json()
         K = np.array(r.get_json()["result"]["K"])
         assert np.allclose(np.diag(K)[:2], np.diag(camera.camera.K)[:2], rtol=0.01)
+        # another tool saves the extrinsics meanwhile (seapose calibrate extrinsics --save): kept
+        store.update(extrinsics=Extrinsics(time_offset_s=0.012))
         assert client.post(f"{BASE}/accept").get_json()["state"] == "accepted"
-        assert rt.calibration.camera.fx == store.load().calibration.camera.fx == K[0, 0]
+        on_disk = store.load().calibration
+        assert rt.calibration.camera.fx == on_disk.camera.fx == K[0, 0]
+        assert on_disk.extrinsics.time_offset_s == rt.calibration.extrinsics.time_offset_s == 0.012
     finally:
         app.extensions["seapose.camera_wizard"].close()
         rt.stop()

@@ -21,6 +21,7 @@ class StillRuntime:
 
     def __init__(self):
         self.calibration = Calibration()
+        self.store = None  # in memory only
         self.applied = []
         self._latest = None
 
