@@ -293,11 +293,14 @@ class Tag:
     size: float
     T_world_tag: Pose
 
-    def corners_world(self) -> np.ndarray:
-        """(4, 3) TL, TR, BR, BL corners in world (DESIGN.md tag frame)."""
+    def corners_local(self) -> np.ndarray:
+        """(4, 3) TL, TR, BR, BL corners in the tag's own frame (DESIGN.md: x right, y up, z out)."""
         h = self.size / 2.0
-        local = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-        return self.T_world_tag.apply(local)
+        return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+    def corners_world(self) -> np.ndarray:
+        """(4, 3) TL, TR, BR, BL corners in world."""
+        return self.T_world_tag.apply(self.corners_local())
 
     def to_dict(self) -> dict:
         d = {"id": self.id, "size": self.size}

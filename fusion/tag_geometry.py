@@ -1,7 +1,7 @@
 """World corners and face normals of a tag map's tags, computed once per map.
 
-The corner update needs them at every frame; a ``TagMap`` is immutable (frozen), so the table
-is kept on the map itself.
+The tag pose and the corner update need them at every frame; a ``TagMap`` is immutable
+(frozen), so the table is kept on the map itself.
 """
 
 from __future__ import annotations

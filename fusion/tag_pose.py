@@ -24,6 +24,7 @@ import numpy as np
 from calibration_store.schema import CameraCalibration, TagMap
 from fusion.detect import Detection
 from fusion.geometry import Pose, skew
+from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +67,13 @@ class TagPoseResult:
 def _correspondences(
     detections: Sequence[Detection], tagmap: TagMap
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    tags = tagmap.by_id()
+    geometry = tag_geometry(tagmap)
     obj, img, ids = [], [], []
     for d in detections:
-        tag = tags.get(d.id)
-        if tag is None:
+        g = geometry.get(d.id)
+        if g is None:
             continue
-        obj.append(tag.corners_world())
+        obj.append(g[0])
         img.append(d.corners_px)
         ids.append(d.id)
     if not ids:
@@ -129,10 +130,8 @@ def estimate_camera_pose(
     if len(ids) == 1:
         # IPPE-square needs the tag's own frame: solve there, then move to world.
         tag = tagmap.by_id()[ids[0]]
-        h = tag.size / 2.0
-        local = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
         n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
-            local, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            tag.corners_local(), img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
         if n == 0:
             return None
