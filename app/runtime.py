@@ -250,19 +250,21 @@ class Runtime:
         if frame.T_world_cam_true is not None:
             truth = _pose_dict(frame.T_world_cam_true)
             truth["t_ns"] = frame.t_ns
+            # a new dict each time: the one handed out (status, /pose, SSE) is never changed later
+            err = dict(self._truth_err or {})
             if r.tag_pose is not None:
-                self._truth_err = {
+                err.update({
                     "t_ns": r.t_ns,
                     "tag_position_error_m": float(np.linalg.norm(
                         r.tag_pose.T_world_cam.t - frame.T_world_cam_true.t)),
                     "tag_orientation_error_deg": float(np.degrees(rotation_angle(
                         r.tag_pose.T_world_cam.R.T @ frame.T_world_cam_true.R))),
-                }
+                })
             if r.fused_T_world_cam is not None:
-                err = self._truth_err or {"t_ns": r.t_ns}
+                err.setdefault("t_ns", r.t_ns)
                 err["fused_position_error_m"] = float(np.linalg.norm(
                     r.fused_T_world_cam.t - frame.T_world_cam_true.t))
-                self._truth_err = err
+            self._truth_err = err or None
         dets = detections_to_list(r.detections)
         with self._lock:
             self._snap["pose"] = tag
@@ -277,6 +279,11 @@ class Runtime:
             self._frame_cv.notify_all()
         self.bus.publish("detections", {"t_ns": frame.t_ns, "seq": self._frame_seq, "detections": dets,
                                         "tag_pose": tag, "truth": truth})
+
+    @property
+    def truth_error(self) -> dict | None:
+        """Latest tag-only and fused position errors against the simulator's truth (None on hardware)."""
+        return self._truth_err
 
     def _pose_payload(self) -> dict:
         with self._lock:

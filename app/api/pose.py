@@ -17,17 +17,12 @@ bp = Blueprint("pose", __name__, url_prefix="/api/v1")
 def pose_payload(rt) -> dict:
     """The body of ``/api/v1/pose``: fused, tag-only and (simulation) true ``T_world_cam``."""
     snap = rt.snapshot()
-    truth_error = None
-    try:
-        truth_error = rt.status().get("truth_error")
-    except Exception:  # noqa: BLE001 - status is best-effort here
-        log.debug("status unavailable for truth_error", exc_info=True)
     return {
         "frame": "world",
         "fused": snap.get("fused"),
         "tag": snap.get("pose"),
         "truth": snap.get("truth"),
-        "truth_error": truth_error,
+        "truth_error": rt.truth_error,
         "camera_frame": snap.get("frame"),
     }
 
