@@ -355,14 +355,18 @@ class PoseFilter:
         q = getattr(sample, "quat_wxyz", None)
         if o.attitude_source == "off" or q is None:
             return
+        learn_yaw = o.attitude_source == "full" and self._is_tracking(e.t_ns)
+        due = self._last_att_t is None or (e.t_ns - self._last_att_t) * 1e-9 >= 1.0 / o.attitude_rate_hz
+        if not (learn_yaw or due):
+            return  # checked before the quaternion: 9 samples in 10 end here
         q = np.asarray(q, float)
         if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 0.1:
             return
-        calib = getattr(sample, "calib", None)
-        if o.attitude_source == "full" and self._is_tracking(e.t_ns):
+        if learn_yaw:
             self._yaw.add(e.t_ns, e.x.R_world_imu, q)
-        if self._last_att_t is not None and (e.t_ns - self._last_att_t) * 1e-9 < 1.0 / o.attitude_rate_hz:
+        if not due:
             return
+        calib = getattr(sample, "calib", None)
         if calib is not None and getattr(calib, "sys", 3) == 0 and getattr(calib, "gyro", 3) == 0:
             return  # the chip's fusion has not started
         self._last_att_t = e.t_ns
