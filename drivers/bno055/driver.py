@@ -257,8 +257,7 @@ class BNO055:
                     self._resync(port)
                     continue
                 except (serial.SerialException, OSError) as e:
-                    self._broken = str(e)
-                    raise TransportError(f"BNO055 port {self.port_url!r} failed: {e}") from e
+                    raise self._port_failed(e) from e
                 last_status, last_exc = status, None
                 expected = _READ_STATUSES if read_len is not None else _WRITE_STATUSES
                 if status not in expected:
@@ -288,6 +287,12 @@ class BNO055:
             raise type(last_exc)(f"BNO055 register 0x{register:02X}: {last_exc} "
                                  f"(after {attempts} attempts)") from last_exc
 
+    def _port_failed(self, e: BaseException) -> TransportError:
+        """The serial port itself failed (unplugged, closed under us): mark the link broken (reopen
+        to use it again) and say so."""
+        self._broken = str(e)
+        return TransportError(f"BNO055 port {self.port_url!r} failed: {e}")
+
     def _require_port(self) -> serial.SerialBase:
         if self._port is None:
             raise TransportError(f"BNO055 port {self.port_url!r} is not open")
@@ -303,8 +308,7 @@ class BNO055:
             time.sleep(_RESYNC_WAIT_S)
             port.reset_input_buffer()
         except (serial.SerialException, OSError) as e:
-            self._broken = str(e)
-            raise TransportError(f"BNO055 port {self.port_url!r} failed: {e}") from e
+            raise self._port_failed(e) from e
 
     # ------------------------------------------------------------------ set-up steps
     def _reset(self) -> None:
@@ -329,7 +333,7 @@ class BNO055:
                 port.reset_input_buffer()
                 protocol.send(port, protocol.encode_write(reg.SYS_TRIGGER, bytes([reg.TRIG_RST_SYS])))
             except (serial.SerialException, OSError) as e:
-                raise TransportError(f"BNO055 port {self.port_url!r} failed: {e}") from e
+                raise self._port_failed(e) from e
         self._mode = reg.MODE_CONFIG
         time.sleep(0.02)   # the chip answers nothing from here until it has booted (~650 ms)
 
@@ -356,8 +360,7 @@ class BNO055:
                     last = str(e)
                     reply = None
                 except (serial.SerialException, OSError) as e:
-                    self._broken = str(e)
-                    raise TransportError(f"BNO055 port {self.port_url!r} failed: {e}") from e
+                    raise self._port_failed(e) from e
                 if isinstance(reply, bytes):
                     chip = reply[0]
                     break
