@@ -90,6 +90,68 @@ def refused_response(exc: StreamLimitReached):
     return resp
 
 
+MJPEG_BOUNDARY = "seaposeframe"
+MJPEG_RESEND_S = 1.0  # with no new frame, send one again this often (finds clients that left)
+
+
+def jpeg_response(jpg: bytes):
+    """One JPEG, never cached by the browser (inside a request)."""
+    from flask import Response
+
+    resp = Response(jpg, mimetype="image/jpeg")
+    resp.headers["Cache-Control"] = "no-store"
+    return resp
+
+
+def mjpeg_response(render: Callable[[], bytes | None], wait_frame: Callable, *, fps: float, max_s: float):
+    """A multipart MJPEG response (inside a request): ``render()`` at each new frame of
+    ``wait_frame(after_seq, timeout) -> (seq, ...) | None``, at most ``fps`` a second, again every
+    ``MJPEG_RESEND_S`` with no new frame, for ``max_s`` s (0: until the client leaves). It takes
+    an ``mjpeg`` slot of the app's ``StreamHub`` (a 503 when none is free) and gives it back when
+    the response closes, or at once if the response cannot be built.
+    """
+    from flask import Response, current_app, stream_with_context
+
+    hub: StreamHub = current_app.extensions["seapose.hub"]
+    try:
+        slot = hub.acquire("mjpeg")
+    except StreamLimitReached as exc:
+        return refused_response(exc)
+
+    def parts():
+        last_seq, t_sent, t0 = 0, 0.0, time.monotonic()
+        while not (max_s and time.monotonic() - t0 > max_s):
+            got = wait_frame(last_seq, timeout=0.5)
+            if got is not None:
+                last_seq = got[0]
+            elif time.monotonic() - t_sent < MJPEG_RESEND_S:
+                continue
+            wait = 1.0 / fps - (time.monotonic() - t_sent)
+            if wait > 0:
+                time.sleep(wait)
+            try:
+                jpg = render()
+            except Exception:  # noqa: BLE001 - a stream must never take the server down
+                log.exception("MJPEG stream")
+                return
+            if jpg is None:
+                continue
+            t_sent = time.monotonic()
+            yield (f"--{MJPEG_BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpg)}\r\n\r\n"
+                   ).encode() + jpg + b"\r\n"
+
+    try:
+        resp = Response(stream_with_context(parts()),
+                        mimetype=f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}")
+    except BaseException:
+        hub.release(slot)
+        raise
+    resp.call_on_close(lambda: hub.release(slot))
+    resp.headers["Cache-Control"] = "no-cache, no-store"
+    resp.headers["X-Accel-Buffering"] = "no"
+    return resp
+
+
 def _clean(obj):
     """JSON-safe copy: NaN/inf become null (browsers' JSON.parse refuses NaN)."""
     if isinstance(obj, float):

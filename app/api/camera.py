@@ -4,20 +4,17 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 
-from flask import Blueprint, Response, abort, current_app, stream_with_context
+from flask import Blueprint, abort, current_app
 
 from app.api import get_runtime, query_flag, query_number
 from app.overlay import draw_overlay, encode_jpeg, pose_text
-from app.streams import StreamLimitReached, refused_response
+from app.streams import jpeg_response, mjpeg_response
 
 log = logging.getLogger(__name__)
 
 bp = Blueprint("camera", __name__, url_prefix="/api/v1")
 
-BOUNDARY = "seaposeframe"
-RESEND_S = 1.0  # with no new frame, resend the last one this often (finds clients that left)
 
 
 class JpegCache:
@@ -50,11 +47,6 @@ def _cache() -> JpegCache:
     return current_app.extensions.setdefault("seapose.jpeg", JpegCache())
 
 
-def _part(jpg: bytes) -> bytes:
-    return (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpg)}\r\n\r\n").encode() \
-        + jpg + b"\r\n"
-
-
 @bp.get("/camera.jpg")
 def camera_jpg():
     rt = get_runtime()
@@ -64,10 +56,7 @@ def camera_jpg():
     if got is None:
         abort(503, description="no camera frame yet")
     seq, frame, dets = got
-    jpg = _cache().get(rt, seq, frame, dets, overlay=overlay, quality=quality)
-    resp = Response(jpg, mimetype="image/jpeg")
-    resp.headers["Cache-Control"] = "no-store"
-    return resp
+    return jpeg_response(_cache().get(rt, seq, frame, dets, overlay=overlay, quality=quality))
 
 
 @bp.get("/camera.mjpg")
@@ -78,47 +67,10 @@ def camera_mjpg():
     max_fps = float(current_app.config["MJPEG_MAX_FPS"])
     fps = query_number("fps", max_fps, 0.5, max_fps)
     max_s = query_number("max_s", 0.0, 0.0, 86400.0)
-    hub = current_app.extensions["seapose.hub"]
     cache = _cache()
-    try:
-        slot = hub.acquire("mjpeg")
-    except StreamLimitReached as exc:
-        return refused_response(exc)
 
-    def release() -> None:
-        hub.release(slot)
+    def render() -> bytes | None:
+        got = rt.wait_frame(0, timeout=0.0)  # the newest frame
+        return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality)
 
-    def frames():
-        last_seq, last_jpg, t_sent = 0, None, 0.0
-        t0 = time.monotonic()
-        min_gap = 1.0 / fps
-        while True:
-            now = time.monotonic()
-            if max_s and now - t0 > max_s:
-                return
-            got = rt.wait_frame(last_seq, timeout=0.5)
-            now = time.monotonic()
-            if got is None:
-                if last_jpg is not None and now - t_sent > RESEND_S:
-                    t_sent = now
-                    yield _part(last_jpg)
-                continue
-            seq, frame, dets = got
-            if now - t_sent < min_gap * 0.95:
-                time.sleep(max(0.0, min_gap * 0.95 - (now - t_sent)))
-                continue
-            last_seq = seq
-            last_jpg = cache.get(rt, seq, frame, dets, overlay=overlay, quality=quality)
-            t_sent = time.monotonic()
-            yield _part(last_jpg)
-
-    try:
-        resp = Response(stream_with_context(frames()),
-                        mimetype=f"multipart/x-mixed-replace; boundary={BOUNDARY}")
-    except BaseException:
-        release()
-        raise
-    resp.call_on_close(release)
-    resp.headers["Cache-Control"] = "no-cache, no-store"
-    resp.headers["X-Accel-Buffering"] = "no"
-    return resp
+    return mjpeg_response(render, rt.wait_frame, fps=fps, max_s=max_s)

@@ -13,13 +13,12 @@ the bearer token. A script drives it headless::
 from __future__ import annotations
 
 import logging
-import time
 
-from flask import Blueprint, Response, abort, current_app, jsonify, request, stream_with_context
+from flask import Blueprint, abort, current_app, jsonify, request
 
 from app.api import get_runtime, query_number
 from app.openapi import operation
-from app.streams import StreamLimitReached, _clean, refused_response
+from app.streams import _clean, jpeg_response, mjpeg_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
 from fusion.camera_calibration import BoardSpec
@@ -28,7 +27,6 @@ log = logging.getLogger(__name__)
 
 bp = Blueprint("wizard_camera", __name__, url_prefix="/api/v1/wizards/camera")
 
-BOUNDARY = "seaposewizard"
 _EXT_KEY = "seapose.camera_wizard"
 
 
@@ -135,13 +133,7 @@ def sample_jpg(sample_id: int):
     jpg = _wizard().sample_thumbnail(sample_id)
     if jpg is None:
         abort(404, description=f"no sample {sample_id}")
-    return _jpeg_response(jpg)
-
-
-def _jpeg_response(jpg: bytes) -> Response:
-    resp = Response(jpg, mimetype="image/jpeg")
-    resp.headers["Cache-Control"] = "no-store"
-    return resp
+    return jpeg_response(jpg)
 
 
 @bp.get("/frame.jpg")
@@ -150,7 +142,7 @@ def frame_jpg():
     jpg = _wizard().annotated_jpeg()
     if jpg is None:
         abort(503, description="no camera frame yet")
-    return _jpeg_response(jpg)
+    return jpeg_response(jpg)
 
 
 @bp.get("/undistorted.jpg")
@@ -162,54 +154,15 @@ def undistorted_jpg():
     jpg = wiz.undistorted_jpeg()
     if jpg is None:
         abort(503, description="no camera frame yet")
-    return _jpeg_response(jpg)
+    return jpeg_response(jpg)
 
 
 def _mjpeg(render):
-    """A multipart MJPEG response of ``render()`` at each new runtime frame (rate-capped)."""
-    rt = get_runtime()
+    """MJPEG of ``render()`` at each new runtime frame (15 fps by default)."""
     max_fps = float(current_app.config.get("MJPEG_MAX_FPS", 30.0))
     fps = query_number("fps", min(15.0, max_fps), 0.5, max_fps)
     max_s = query_number("max_s", 0.0, 0.0, 86400.0)
-    hub = current_app.extensions.get("seapose.hub")
-    slot = None
-    if hub is not None:
-        try:
-            slot = hub.acquire("mjpeg")
-        except StreamLimitReached as exc:
-            return refused_response(exc)
-
-    def release() -> None:
-        if hub is not None:
-            hub.release(slot)
-
-    def parts():
-        last_seq, t_sent, t0 = 0, 0.0, time.monotonic()
-        while not (max_s and time.monotonic() - t0 > max_s):
-            got = rt.wait_frame(last_seq, timeout=0.5)
-            if got is not None:
-                last_seq = got[0]
-            elif time.monotonic() - t_sent < 1.0:
-                continue
-            wait = 1.0 / fps - (time.monotonic() - t_sent)
-            if wait > 0:
-                time.sleep(wait)
-            try:
-                jpg = render()
-            except Exception:  # noqa: BLE001 - a stream must never take the server down
-                log.exception("camera wizard stream")
-                return
-            if jpg is None:
-                continue
-            t_sent = time.monotonic()
-            yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpg)}\r\n\r\n"
-                   ).encode() + jpg + b"\r\n"
-
-    resp = Response(stream_with_context(parts()), mimetype=f"multipart/x-mixed-replace; boundary={BOUNDARY}")
-    resp.call_on_close(release)
-    resp.headers["Cache-Control"] = "no-cache, no-store"
-    resp.headers["X-Accel-Buffering"] = "no"
-    return resp
+    return mjpeg_response(render, get_runtime().wait_frame, fps=fps, max_s=max_s)
 
 
 @bp.get("/stream.mjpg")
