@@ -185,10 +185,9 @@ class ImuCalibration:
         if not isinstance(am, dict):
             raise SchemaError(f"{where}.axis_map", "must be an object {config, sign}")
         cfg, sign = am.get("config", 0x24), am.get("sign", 0)
-        if not isinstance(cfg, int) or isinstance(cfg, bool) or not 0 <= cfg <= 0x3F:
-            raise SchemaError(f"{where}.axis_map.config", f"must be an int 0..63, got {cfg!r}")
-        if not isinstance(sign, int) or isinstance(sign, bool) or not 0 <= sign <= 0x07:
-            raise SchemaError(f"{where}.axis_map.sign", f"must be an int 0..7, got {sign!r}")
+        problem = axis_map_problem(cfg, sign)
+        if problem is not None:
+            raise SchemaError(f"{where}.axis_map.{problem[0]}", problem[1])
         lv = d.get("levels", {})
         if not isinstance(lv, dict):
             raise SchemaError(f"{where}.levels", "must be an object {sys, gyro, accel, mag}")
@@ -199,6 +198,19 @@ class ImuCalibration:
                 raise SchemaError(f"{where}.levels.{k}", f"must be an int 0..3, got {v!r}")
             levels[k] = v
         return ImuCalibration(offs, cfg, sign, levels)
+
+
+def axis_map_problem(config, sign) -> tuple[str, str] | None:
+    """(field, why) when ``config``/``sign`` are not a BNO055 AXIS_MAP_CONFIG/SIGN pair the chip takes
+    (datasheet 3.4: X, Y and Z each placed on a distinct axis), else None. The one rule the
+    calibration file, the driver and the emulator all apply."""
+    if not isinstance(config, int) or isinstance(config, bool) or not 0 <= config <= 0x3F:
+        return "config", f"must be an int 0..63, got {config!r}"
+    if not isinstance(sign, int) or isinstance(sign, bool) or not 0 <= sign <= 0x07:
+        return "sign", f"must be an int 0..7, got {sign!r}"
+    if sorted((config >> s) & 0x3 for s in (0, 2, 4)) != [0, 1, 2]:
+        return "config", f"0x{config:02X} does not map X, Y, Z to distinct axes"
+    return None
 
 
 def parse_offsets(v, where: str) -> bytes:

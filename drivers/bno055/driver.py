@@ -18,6 +18,7 @@ import time
 import numpy as np
 import serial
 
+from calibration_store.schema import axis_map_problem
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
 from drivers.errors import (
@@ -51,13 +52,9 @@ _WRITE_STATUSES = frozenset({0x01, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x09, 0x0
 
 def check_axis_remap(config: int, sign: int) -> None:
     """Raise ValueError unless ``config``/``sign`` are a valid AXIS_MAP_CONFIG/SIGN (datasheet 3.4)."""
-    if not isinstance(config, int) or not 0 <= config <= 0x3F:
-        raise ValueError(f"axis map config must be 0..0x3F, got {config!r}")
-    if not isinstance(sign, int) or not 0 <= sign <= 0x07:
-        raise ValueError(f"axis map sign must be 0..7, got {sign!r}")
-    axes = [(config >> s) & 0x3 for s in (0, 2, 4)]
-    if sorted(axes) != [0, 1, 2]:
-        raise ValueError(f"axis map config 0x{config:02X} does not map X, Y, Z to distinct axes")
+    problem = axis_map_problem(config, sign)
+    if problem is not None:
+        raise ValueError(f"axis map {problem[0]} {problem[1]}")
 
 
 class BNO055:

@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from calibration_store.schema import axis_map_problem
 from drivers.bno055 import registers as reg
 from drivers.sources import CalibLevels, ImuSample
 from fusion.geometry import quat_to_rotmat, rotmat_to_quat
@@ -83,10 +84,6 @@ def remap_matrix(config: int, sign: int) -> np.ndarray:
     for i, (shift, sbit) in enumerate(((0, reg.SIGN_X), (2, reg.SIGN_Y), (4, reg.SIGN_Z))):
         M[i, (config >> shift) & 3] = -1.0 if sign & sbit else 1.0
     return M
-
-
-def _valid_remap(config: int) -> bool:
-    return sorted((config >> s) & 3 for s in (0, 2, 4)) == [0, 1, 2]
 
 
 def static_motion(seed: int = 0) -> Motion:
@@ -570,7 +567,7 @@ class Bno055Emulator:
                     img[reg.INT_STA] = 0
                 img[a] = v & reg.TRIG_CLK_SEL       # the other bits self-clear
                 continue
-            if a == reg.AXIS_MAP_CONFIG and not _valid_remap(v):
+            if a == reg.AXIS_MAP_CONFIG and axis_map_problem(v, 0) is not None:
                 continue                             # an invalid placement is ignored (3.4)
             in_block = reg.ACC_OFFSET_X_LSB <= a < reg.ACC_OFFSET_X_LSB + reg.N_OFFSETS
             if in_block and now < self._clk_busy_until:

@@ -35,6 +35,8 @@ def test_legacy_adafruit_list():
         (lambda d: d["camera"].update(flip="sideways"), "camera.flip"),
         (lambda d: d["imu"].update(bno055_offsets=[0] * 21), "imu.bno055_offsets"),
         (lambda d: d["imu"]["levels"].update(mag=7), "imu.levels.mag"),
+        (lambda d: d["imu"].update(axis_map={"config": 0x00, "sign": 0}), "imu.axis_map.config"),  # X=Y=Z
+        (lambda d: d["imu"].update(axis_map={"config": 0x24, "sign": 9}), "imu.axis_map.sign"),
         (lambda d: d["extrinsics"]["T_imu_cam"].update(orientation_wxyz=[2, 0, 0, 0]),
          "extrinsics.T_imu_cam.orientation_wxyz"),
         (lambda d: d["extrinsics"]["T_imu_cam"]["position"].__setitem__(1, "x"),
