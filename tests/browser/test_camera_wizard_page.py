@@ -60,7 +60,7 @@ def test_walk_the_wizard_page(server):
         browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page()
-            page.add_init_script(f"localStorage.setItem('seapose_token', '{TOKEN}')")
+            page.add_init_script(f"localStorage.setItem('seapose.token', '{TOKEN}')")
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(f"{url}/static/camera_wizard.html")

@@ -9,30 +9,8 @@ const CW = (() => {
   let previewOn = false;
   let thumbIds = "";
 
-  function token() {
-    return localStorage.getItem("seapose_token") || localStorage.getItem("seapose.token") || "";
-  }
-
-  async function api(method, path, body) {
-    const headers = {};
-    const t = token();
-    if (t) headers.Authorization = "Bearer " + t;
-    const opts = { method, headers };
-    if (body !== undefined) { headers["Content-Type"] = "application/json"; opts.body = JSON.stringify(body); }
-    const resp = await fetch(BASE + path, opts);
-    let data = null;
-    if ((resp.headers.get("Content-Type") || "").includes("application/json")) data = await resp.json();
-    if (resp.status === 401) {
-      const given = window.prompt("This action needs the API token (see the server's log or its config dir):");
-      if (given) {
-        localStorage.setItem("seapose_token", given.trim());
-        localStorage.setItem("seapose.token", given.trim());
-        return api(method, path, body);
-      }
-    }
-    if (!resp.ok) throw new Error((data && data.error) || (resp.status + " " + resp.statusText));
-    return data;
-  }
+  // Through the shared helper (common.js): the token dialog, the stored token, JSON errors.
+  const api = (method, path, body) => Seapose.api(method, BASE + path, body);
 
   function say(text, cls) {
     const m = $("msg");
@@ -214,6 +192,7 @@ const CW = (() => {
   }
 
   function init() {
+    Seapose.init();
     $("board-kind").onchange = () => $("dict-label").classList.toggle("hidden", $("board-kind").value !== "charuco");
     $("start-btn").onclick = () => act("POST", "/start", { board: boardFromForm() });
     $("calibrate-btn").onclick = async () => { say("calibrating…", "muted"); await act("POST", "/calibrate", {}); };
