@@ -1,9 +1,7 @@
-"""Shared fixtures: paths, free ports, the browser, a seeded simulated rig."""
+"""Shared fixtures: paths, free ports, a seeded simulated rig."""
 
 from __future__ import annotations
 
-import os
-import shutil
 import socket
 from pathlib import Path
 
@@ -39,16 +37,6 @@ def free_port() -> int:
 @pytest.fixture
 def port() -> int:
     return free_port()
-
-
-CHROMIUM = os.environ.get("SEAPOSE_CHROMIUM", "/usr/bin/chromium")
-
-
-@pytest.fixture(scope="session")
-def chromium_path() -> str:
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    return CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
 
 
 @pytest.fixture

@@ -19,10 +19,6 @@ def chromium_or_skip() -> str:
     path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
     if not path:
         pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        pytest.skip("playwright is not installed")
     return path
 
 

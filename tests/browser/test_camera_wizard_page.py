@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import socket
 import sys
 import threading
 from pathlib import Path
@@ -14,32 +11,23 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
 from camera_wizard_fixtures import TRUE_CAMERA, BoardRuntime, quick_camera  # noqa: E402
+from dashboard_browser_fixtures import ARGS, chromium_or_skip  # noqa: E402
+from live_server_fixtures import stop_wsgi_server  # noqa: E402
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = os.environ.get("SEAPOSE_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TOKEN = "camera-wizard-browser-token-0123456789"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
-def server(tmp_path):
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+def server(tmp_path, port):
+    chromium_or_skip()
     from app.server import create_app, create_wsgi_server
     from calibration_store.store import CalibrationStore
 
     store = CalibrationStore(tmp_path / "calibration.json")
     rt = BoardRuntime(quick_camera(seed=1), store=store)
     app = create_app({"API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path)}, runtime=rt)
-    port = _free_port()
     srv = create_wsgi_server(app, "127.0.0.1", port)
     thread = threading.Thread(target=srv.run, daemon=True, name="waitress-camera-wizard")
     thread.start()
@@ -48,16 +36,15 @@ def server(tmp_path):
     if wiz is not None:
         wiz.close()
     rt.stop()
-    srv.close()
+    stop_wsgi_server(srv, thread)
 
 
 def test_walk_the_wizard_page(server):
     from playwright.sync_api import expect, sync_playwright
 
     url, rt, store = server
-    exe = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        browser = pw.chromium.launch(executable_path=chromium_or_skip(), args=ARGS)
         try:
             page = browser.new_page()
             page.add_init_script(f"localStorage.setItem('seapose.token', '{TOKEN}')")
