@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Frame, ImuSample, Rig
+from drivers.sources import Frame, ImuSample, RateMeter, Rig
 from fusion.detect import Detection
 from fusion.geometry import rotation_angle, rotmat_to_rpy
 
@@ -149,7 +149,7 @@ class Runtime:
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
         self._t_pub = {"imu": 0.0, "pose": 0.0, "status": 0.0}
-        self._rate = {"imu": _Rate(), "frames": _Rate()}
+        self._rate = {"imu": RateMeter(), "frames": RateMeter()}
         self._truth_err: dict | None = None
         self._last_tag_t = None
 
@@ -421,25 +421,3 @@ def _safe(fn):
         return {"state": "error", "error": str(exc)}
 
 
-class _Rate:
-    """Events per second over the last ~2 s."""
-
-    def __init__(self, window_s: float = 2.0):
-        self._t: deque[float] = deque()
-        self._window = window_s
-
-    def tick(self) -> None:
-        now = time.monotonic()
-        self._t.append(now)
-        while self._t and now - self._t[0] > self._window:
-            self._t.popleft()
-
-    def hz(self) -> float:
-        if len(self._t) < 2:
-            return 0.0
-        now = time.monotonic()
-        while self._t and now - self._t[0] > self._window:
-            self._t.popleft()
-        if len(self._t) < 2:
-            return 0.0
-        return round((len(self._t) - 1) / (self._t[-1] - self._t[0]), 2)

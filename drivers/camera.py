@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from drivers.errors import DeviceNotFound, TransportError
-from drivers.sources import Frame
+from drivers.sources import Frame, RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -264,7 +264,7 @@ class CameraSource:
         self._state = "running"
         self._last_error: str | None = None
         self._t_last: int | None = None
-        self._rate_t: deque[float] = deque(maxlen=60)
+        self._rate = RateMeter()
         self._reconnect_delay = reconnect_delay_s
         self._image_size: tuple[int, int] | None = None
         self._thread = threading.Thread(target=self._run, name=f"seapose-camera-{backend.name}", daemon=True)
@@ -337,7 +337,7 @@ class CameraSource:
                 self._c.dropped_queue += 1
             self._q.append(frame)
             self._c.captured += 1
-            self._rate_t.append(time.monotonic())
+            self._rate.tick()
             self._cv.notify_all()
 
     # -- FrameSource ----------------------------------------------------------------------
@@ -362,11 +362,7 @@ class CameraSource:
             return self._state in ("ended", "error", "closed") and not self._q
 
     def rate_hz(self) -> float:
-        with self._cv:
-            t = list(self._rate_t)
-        if len(t) < 2 or time.monotonic() - t[-1] > 2.0:
-            return 0.0
-        return (len(t) - 1) / (t[-1] - t[0]) if t[-1] > t[0] else 0.0
+        return self._rate.hz()
 
     def status(self) -> dict:
         c = self._c

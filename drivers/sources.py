@@ -14,6 +14,9 @@ they got; a name -> class table (``drivers.registry``) picks it.
 
 from __future__ import annotations
 
+import threading
+import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
@@ -192,3 +195,31 @@ class Rig(Protocol):
     def status(self) -> dict: ...
 
     def close(self) -> None: ...
+
+
+class RateMeter:
+    """Events per second over the last ``window_s``, ticked and read from any threads (the one
+    rate figure of every source's and the runtime's ``status``)."""
+
+    def __init__(self, window_s: float = 2.0):
+        self._t: deque[float] = deque()
+        self._window = float(window_s)
+        self._lock = threading.Lock()
+
+    def tick(self, t: float | None = None) -> None:
+        """One event at monotonic time ``t`` s (None: now)."""
+        with self._lock:
+            self._t.append(time.monotonic() if t is None else t)
+            self._trim(self._t[-1])
+
+    def hz(self) -> float:
+        """Events per second in the window (0 with fewer than two)."""
+        with self._lock:
+            self._trim(time.monotonic())
+            if len(self._t) < 2 or self._t[-1] <= self._t[0]:
+                return 0.0
+            return round((len(self._t) - 1) / (self._t[-1] - self._t[0]), 2)
+
+    def _trim(self, now: float) -> None:
+        while self._t and now - self._t[0] > self._window:
+            self._t.popleft()

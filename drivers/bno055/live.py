@@ -10,7 +10,7 @@ import time
 from drivers.bno055 import registers as reg
 from drivers.bno055.driver import BNO055, check_axis_remap
 from drivers.errors import CalibrationRejected, ChipReset, DriverError, ReplyTimeout, TransportError
-from drivers.sources import ImuSample
+from drivers.sources import ImuSample, RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class LiveImuSource:
         self._state = "connecting"
         self._last_error: str | None = None
         self._last_error_t = 0.0
-        self._recent_t_ns: collections.deque[int] = collections.deque(maxlen=int(4 * rate_hz) + 4)
+        self._rate = RateMeter()
         self._last_sample: ImuSample | None = None
         self._reapply = False
         self.counters = {"samples": 0, "dropped": 0, "read_failures": 0, "chip_resets": 0,
@@ -98,16 +98,12 @@ class LiveImuSource:
 
     def status(self) -> dict:
         """State (connecting/running/reconnecting/error/closed), rate, counters, last error."""
-        ts = list(self._recent_t_ns)
-        now_ns = time.monotonic_ns()
-        recent = [t for t in ts if now_ns - t < 2_000_000_000]
-        rate = (len(recent) - 1) / ((recent[-1] - recent[0]) / 1e9) if len(recent) > 2 else 0.0
         last = self._last_sample
         d = dict(self._driver.stats)
         return {
             "state": self._state,
             "port": self.port,
-            "rate_hz": round(rate, 2),
+            "rate_hz": self._rate.hz(),
             "target_rate_hz": self.rate_hz,
             "queued": len(self._queue),
             **self.counters,
@@ -292,7 +288,7 @@ class LiveImuSource:
 
     def _push(self, sample: ImuSample) -> None:
         self._last_sample = sample
-        self._recent_t_ns.append(sample.t_ns)
+        self._rate.tick(sample.t_ns * 1e-9)  # monotonic, when its bytes arrived
         self.counters["samples"] += 1
         with self._cond:
             if len(self._queue) == self._queue.maxlen:

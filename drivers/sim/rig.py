@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Iterator
 
 import numpy as np
@@ -27,19 +26,13 @@ from calibration_store.schema import Calibration, TagMap
 from drivers.sim.imu_model import ImuModel, ImuNoiseParams
 from drivers.sim.render import render_planes
 from drivers.sim.scenarios import Scenario, get_scenario
-from drivers.sources import Event, Frame
+from drivers.sources import Event, Frame, RateMeter
 from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 
 T0_NS = 1_000_000_000
 _DROP_AFTER_FRAMES = 2.0  # realtime: a frame later than this many periods is dropped
-
-
-def _rate(times: deque) -> float:
-    if len(times) < 2 or times[-1] <= times[0]:
-        return 0.0
-    return (len(times) - 1) / (times[-1] - times[0])
 
 
 class SimRig:
@@ -116,8 +109,8 @@ class SimRig:
         self._dropped = 0
         self._render_ms = 0.0
         self._sim_t_ns = self.t0_ns
-        self._frame_wall: deque = deque(maxlen=31)
-        self._imu_wall: deque = deque(maxlen=101)
+        self._frame_rate = RateMeter()
+        self._imu_rate = RateMeter()
         self._lock = threading.Lock()
         log.info("sim rig: scenario %s seed %d, %s, %.0f fps, %.0f Hz IMU, water %s", self.scenario.name,
                  self.seed, "real time" if realtime else "as fast as possible", self.fps, self.imu_hz,
@@ -179,7 +172,7 @@ class SimRig:
                     k += 1
                     with self._lock:
                         self._samples += 1
-                        self._imu_wall.append(time.monotonic())
+                        self._imu_rate.tick()
                         self._sim_t_ns = t_imu
                 else:
                     ev = self._make_frame(j, t_exp, offset_ns)
@@ -207,7 +200,7 @@ class SimRig:
         with self._lock:
             self._frames += 1
             self._render_ms = ms if self._frames == 1 else 0.9 * self._render_ms + 0.1 * ms
-            self._frame_wall.append(time.monotonic())
+            self._frame_rate.tick()
             self._sim_t_ns = t_exp_ns
         return Frame(t_ns=t_exp_ns - offset_ns, image=image, seq=seq, T_world_cam_true=T_true)
 
@@ -221,8 +214,8 @@ class SimRig:
                 "seed": self.seed,
                 "realtime": self.realtime,
                 "water": self.water is not None,
-                "fps": round(_rate(self._frame_wall), 2),
-                "imu_hz": round(_rate(self._imu_wall), 2),
+                "fps": self._frame_rate.hz(),
+                "imu_hz": self._imu_rate.hz(),
                 "fps_nominal": self.fps,
                 "imu_hz_nominal": self.imu_hz,
                 "frames": self._frames,
