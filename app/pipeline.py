@@ -13,7 +13,7 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +83,9 @@ class Pipeline:
         self.calibration = calibration
         self.tagmap = tagmap
         self.options = options or PipelineOptions()
-        self.detector = TrackingDetector(self.options.detector, tagmap, calibration.camera,
+        # The tag map names the family its ids belong to: the detector looks for that one.
+        detector_options = replace(self.options.detector, family=tagmap.family)
+        self.detector = TrackingDetector(detector_options, tagmap, calibration.camera,
                                          self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
         self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)

@@ -14,6 +14,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
+from core.tag_families import DEFAULT_FAMILY, FAMILY_NAMES, TagFamily, TagFamilyError, get_family
 from fusion.geometry import Pose, quat_normalize
 
 CALIBRATION_SCHEMA = "seapose.calibration/1"
@@ -324,8 +325,13 @@ class Tag:
 class TagMap:
     """tagmap.json: tags of one family at known poses in the world frame."""
 
-    family: str = "tag36h11"
+    family: str = DEFAULT_FAMILY
     tags: tuple[Tag, ...] = ()
+
+    @property
+    def tag_family(self) -> TagFamily:
+        """The family's entry of ``core.tag_families.FAMILIES`` (id range, layout)."""
+        return get_family(self.family)
 
     def by_id(self) -> dict[int, Tag]:
         return {t.id: t for t in self.tags}
@@ -342,8 +348,10 @@ class TagMap:
         if schema != TAGMAP_SCHEMA:
             raise SchemaError("schema", f"must be {TAGMAP_SCHEMA!r}, got {schema!r}")
         fam = d.get("family")
-        if fam != "tag36h11":
-            raise SchemaError("family", f"only 'tag36h11' is supported, got {fam!r}")
+        try:
+            family = get_family(fam)
+        except TagFamilyError:
+            raise SchemaError("family", f"must be one of {', '.join(FAMILY_NAMES)}, got {fam!r}") from None
         tags_in = d.get("tags")
         if not isinstance(tags_in, list):
             raise SchemaError("tags", "must be a list")
@@ -353,8 +361,10 @@ class TagMap:
             if not isinstance(t, dict):
                 raise SchemaError(where, "must be an object")
             tid = t.get("id")
-            if not isinstance(tid, int) or isinstance(tid, bool) or not 0 <= tid < 587:
-                raise SchemaError(f"{where}.id", f"must be a tag36h11 id 0..586, got {tid!r}")
+            try:
+                family.check_id(tid)
+            except TagFamilyError as exc:
+                raise SchemaError(f"{where}.id", str(exc)) from None
             if tid in seen:
                 raise SchemaError(f"{where}.id", f"duplicate id {tid}")
             seen.add(tid)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import apriltag
 import numpy as np
 
+from core.tag_families import DEFAULT_FAMILY, get_family
+
 log = logging.getLogger(__name__)
 
 # apriltag's lb, rb, rt, lt  ->  DESIGN.md's TL, TR, BR, BL
@@ -65,7 +67,7 @@ class DetectorOptions:
     ``refine_edges`` helps on the blurred underwater frames.
     """
 
-    family: str = "tag36h11"
+    family: str = DEFAULT_FAMILY  # any of core.tag_families.FAMILIES; the pipeline takes the tag map's
     threads: int = 1
     quad_decimate: float = 1.0
     quad_sigma: float = 0.0
@@ -78,11 +80,12 @@ class DetectorOptions:
 
 
 class TagDetector:
-    """Finds tag36h11 tags in greyscale images."""
+    """Finds the tags of one family (``options.family``) in greyscale images."""
 
     def __init__(self, options: DetectorOptions | None = None):
         self.options = options or DetectorOptions()
         o = self.options
+        get_family(o.family)  # TagFamilyError (a ValueError) naming the known families
         self._det = apriltag.apriltag(
             o.family,
             threads=o.threads,
@@ -91,6 +94,13 @@ class TagDetector:
             blur=o.quad_sigma,
             refine_edges=o.refine_edges,
         )
+
+    def to_dict(self) -> dict:
+        """The settings in force (what ``seapose detect`` prints)."""
+        o = self.options
+        return {"family": o.family, "decimate": o.quad_decimate, "blur": o.quad_sigma,
+                "refine_edges": o.refine_edges, "max_hamming": o.max_hamming,
+                "min_margin": o.min_decision_margin, "min_border_px": o.min_border_px, "threads": o.threads}
 
     def detect(self, gray: np.ndarray, offset: tuple[int, int] = (0, 0)) -> list[Detection]:
         """Detections in ``gray`` (H, W) uint8, sorted by id; weak decodes dropped.

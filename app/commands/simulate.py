@@ -22,6 +22,10 @@ def add_arguments(p) -> None:
     p.add_argument("--image-format", choices=("png", "jpeg"), default="jpeg",
                    help="frame compression (default: jpeg, 3x smaller and ~2x faster to replay than "
                         "lossless png)")
+    p.add_argument("--family", default=None,
+                   help="draw the scenario's tags in this AprilTag family (default: tag36h11)")
+    p.add_argument("--no-imu", action="store_true", help="a camera-only recording: no /imu channel")
+    p.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
     p.add_argument("--force", action="store_true", help="overwrite FILE.mcap if it exists")
 
 
@@ -37,7 +41,8 @@ def run(args) -> int:
         print(f"seapose simulate: {out} exists (use --force to overwrite)", file=sys.stderr)
         return 2
     try:
-        rig = SimRig(args.scenario, seed=args.seed, duration_s=args.duration, realtime=False)
+        rig = SimRig(args.scenario, seed=args.seed, duration_s=args.duration, realtime=False,
+                     family=args.family, imu=not args.no_imu, fps=args.fps)
     except (KeyError, ValueError) as exc:
         print(f"seapose simulate: {exc}", file=sys.stderr)
         return 2
@@ -56,6 +61,8 @@ def run(args) -> int:
     status["wall_s"] = round(time.perf_counter() - wall0, 3)
     status["scenario"] = args.scenario
     status["seed"] = args.seed
+    status["family"] = rig.tagmap.family
+    status["imu"] = "bno055" if rig.imu_enabled else "none"
     print(json.dumps(status))
     return 0 if status["state"] == "stopped" else 1
 

@@ -25,7 +25,7 @@ import numpy as np
 from calibration_store.schema import Calibration, TagMap
 from drivers.sim.imu_model import ImuModel, ImuNoiseParams
 from drivers.sim.render import render_planes
-from drivers.sim.scenarios import Scenario, get_scenario
+from drivers.sim.scenarios import Scenario, get_scenario, with_family
 from drivers.sources import Event, Frame, RateMeter
 from fusion.geometry import Pose
 
@@ -62,6 +62,14 @@ class SimRig:
         scenario's camera and the default extrinsics.
     imu_noise : ImuNoiseParams or None
         IMU noise (None: BNO055-like defaults).
+    family : str or None
+        Draw the scenario's tags in this AprilTag family (None: the scenario's, tag36h11); the
+        scenario's ids must lie in its range.
+    imu : bool
+        False: a camera-only rig, no IMU samples at all.
+    imu_from_s, imu_until_s : float, float or None
+        IMU samples only from ``imu_from_s`` until ``imu_until_s`` (None: the end) seconds into the
+        run: an IMU that starts late or dies.
     """
 
     def __init__(
@@ -77,6 +85,10 @@ class SimRig:
         water: bool | None = None,
         calibration: Calibration | None = None,
         imu_noise: ImuNoiseParams | None = None,
+        family: str | None = None,
+        imu: bool = True,
+        imu_from_s: float = 0.0,
+        imu_until_s: float | None = None,
     ):
         for name, v in (("fps", fps), ("imu_hz", imu_hz)):
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
@@ -86,6 +98,15 @@ class SimRig:
         if duration_s is not None and not (np.isfinite(duration_s) and duration_s >= 0):
             raise ValueError(f"duration_s must be >= 0 or None, got {duration_s!r}")
         self.scenario = get_scenario(scenario, seed) if isinstance(scenario, str) else scenario
+        if family is not None and family != self.scenario.tagmap.family:
+            self.scenario = with_family(self.scenario, family)
+        self.imu_enabled = bool(imu)
+        if not (np.isfinite(imu_from_s) and imu_from_s >= 0) or (
+                imu_until_s is not None and not imu_until_s >= imu_from_s):
+            raise ValueError(f"need 0 <= imu_from_s <= imu_until_s, got {imu_from_s!r}, {imu_until_s!r}")
+        self._imu_from_ns = T0_NS + int(round(imu_from_s * 1e9))
+        self._imu_until_ns = (None if imu_until_s is None
+                              else T0_NS + int(round(imu_until_s * 1e9)))
         self.seed = int(seed)
         self.calibration: Calibration = (calibration if calibration is not None
                                          else Calibration(camera=self.scenario.camera))
@@ -168,8 +189,10 @@ class SimRig:
                             self._dropped += 1
                         continue
                 if take_imu:
-                    ev: Event = self.imu.sample(t_imu)
                     k += 1
+                    if not self._imu_on(t_imu):
+                        continue
+                    ev: Event = self.imu.sample(t_imu)
                     with self._lock:
                         self._samples += 1
                         self._imu_rate.tick()
@@ -191,6 +214,11 @@ class SimRig:
             with self._lock:
                 self._state = "error"
             raise
+
+    def _imu_on(self, t_ns: int) -> bool:
+        """Whether the IMU delivers a sample taken at ``t_ns``."""
+        return self.imu_enabled and t_ns >= self._imu_from_ns and (
+            self._imu_until_ns is None or t_ns < self._imu_until_ns)
 
     def _make_frame(self, seq: int, t_exp_ns: int, offset_ns: int) -> Frame:
         T_true = self.ground_truth(t_exp_ns)
@@ -214,6 +242,8 @@ class SimRig:
                 "seed": self.seed,
                 "realtime": self.realtime,
                 "water": self.water is not None,
+                "family": self.tagmap.family,
+                "imu": self.imu_enabled,
                 "fps": self._frame_rate.hz(),
                 "imu_hz": self._imu_rate.hz(),
                 "fps_nominal": self.fps,
@@ -237,7 +267,10 @@ class SimRig:
         """A fresh rig like this one but with another true calibration."""
         return SimRig(self.scenario, seed=self.seed, duration_s=self.duration_s, realtime=self.realtime,
                       fps=self.fps, imu_hz=self.imu_hz, frame_latency_s=self.frame_latency_s,
-                      water=self.water is not None, calibration=calibration, imu_noise=self.imu.noise)
+                      water=self.water is not None, calibration=calibration, imu_noise=self.imu.noise,
+                      imu=self.imu_enabled, imu_from_s=(self._imu_from_ns - self.t0_ns) * 1e-9,
+                      imu_until_s=None if self._imu_until_ns is None
+                      else (self._imu_until_ns - self.t0_ns) * 1e-9)
 
 
 __all__ = ["SimRig", "T0_NS"]

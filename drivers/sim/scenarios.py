@@ -208,6 +208,38 @@ def _extrinsics(seed: int) -> Scenario:
                     backdrop=(_wall(3.0, 2.4),), background=70)
 
 
+def with_family(scenario: Scenario, family: str) -> Scenario:
+    """``scenario`` with its tags drawn (and mapped) in AprilTag ``family``.
+
+    Each tag keeps the printed image it had (so neighbours never overlap): its size, the edge
+    of the tag's border square, scales by the ratio of the two families' layouts.
+
+    Raises
+    ------
+    ValueError
+        For an unknown family, or one with fewer ids than the scenario has tags.
+    """
+    from dataclasses import replace
+
+    from calibration_store.schema import SchemaError
+    from core.tag_families import TagFamilyError, get_family
+
+    try:
+        old, new = scenario.tagmap.tag_family, get_family(family)
+    except TagFamilyError as exc:
+        raise ValueError(str(exc)) from None
+    scale = old.outer_size(1.0) / new.outer_size(1.0)
+    doc = scenario.tagmap.to_dict()
+    doc["family"] = family
+    for t in doc["tags"]:
+        t["size"] = t["size"] * scale
+    try:
+        tagmap = TagMap.from_dict(doc)
+    except SchemaError as exc:
+        raise ValueError(f"scenario {scenario.name} in {family}: {exc}") from None
+    return replace(scenario, tagmap=tagmap)
+
+
 def get_scenario(name: str, seed: int = 0) -> Scenario:
     """The scenario ``name`` (one of ``SCENARIOS``) for ``seed``.
 

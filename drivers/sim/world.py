@@ -1,9 +1,11 @@
-"""The simulated world's things: upright tag36h11 textures, tag planes, floor/wall textures, tag visibility.
+"""The simulated world's things: upright tag textures of any AprilTag family, tag planes,
+floor/wall textures, tag visibility.
 
-Tag bitmaps come from OpenCV's aruco dictionary ``DICT_APRILTAG_36h11``, which draws
-them turned by 180 degrees from the official AprilRobotics images (DESIGN.md "tag"
-frame): we turn them back, and add the 1-cell white border, so a tag's bitmap is 10 x
-10 cells of which the inner 8 x 8 (the black square, edge ``Tag.size``) are the tag.
+Tag bitmaps come from ``core.tag_families`` (the AprilTag library's own code tables,
+drawn in the official images' orientation, DESIGN.md's "upright"): a tag of family F
+is ``F.total_width`` cells across, of which the middle ``F.width_at_border`` (the
+square whose edge is ``Tag.size``) are the tag. Cells a family leaves unused (outside a
+circle tag's disc) are drawn as white paper.
 """
 
 from __future__ import annotations
@@ -15,50 +17,48 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.tag_families import BLACK as CELL_BLACK
+from core.tag_families import DEFAULT_FAMILY, TagFamilyError, get_family
 from drivers.sim.render import TexturedPlane, camera_model
 from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 
-TAG_CELLS = 10  # tag36h11 bitmap incl. the white border
-TAG_BLACK_CELLS = 8  # the black square whose edge is Tag.size
 TEXELS_PER_CELL = 16
 WHITE = 235  # printed white under water light, grey level
 BLACK = 25
 
 
 @lru_cache(maxsize=1024)
-def tag_bitmap(tag_id: int) -> np.ndarray:
-    """The upright tag36h11 bitmap of ``tag_id``: (10, 10) uint8, 0 black / 255 white, white border."""
-    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    if not 0 <= tag_id < dictionary.bytesList.shape[0]:
-        raise ValueError(f"tag36h11 has ids 0..{dictionary.bytesList.shape[0] - 1}, got {tag_id}")
-    inner = cv2.aruco.generateImageMarker(dictionary, int(tag_id), TAG_BLACK_CELLS, borderBits=1)
-    inner = np.rot90(inner, 2)  # OpenCV draws tag36h11 turned by 180 deg (DESIGN.md)
-    out = np.full((TAG_CELLS, TAG_CELLS), 255, np.uint8)
-    out[1:-1, 1:-1] = inner
+def tag_bitmap(tag_id: int, family: str = DEFAULT_FAMILY) -> np.ndarray:
+    """The upright bitmap of ``tag_id``: (n, n) uint8 cells, 0 black / 255 white (paper where unused)."""
+    try:
+        cells = get_family(family).cells(tag_id)
+    except TagFamilyError as exc:
+        raise ValueError(str(exc)) from None
+    out = np.where(cells == CELL_BLACK, 0, 255).astype(np.uint8)
     out.setflags(write=False)
     return out
 
 
 @lru_cache(maxsize=1024)
-def tag_texture(tag_id: int) -> np.ndarray:
-    """Texture of the upright tag (with white border), ``TEXELS_PER_CELL`` texels a cell, uint8 grey."""
-    bits = tag_bitmap(tag_id)
+def tag_texture(tag_id: int, family: str = DEFAULT_FAMILY) -> np.ndarray:
+    """Texture of the upright tag, ``TEXELS_PER_CELL`` texels a cell, uint8 grey."""
+    bits = tag_bitmap(tag_id, family)
     tex = np.where(bits > 127, WHITE, BLACK).astype(np.uint8)
     tex = np.kron(tex, np.ones((TEXELS_PER_CELL, TEXELS_PER_CELL), np.uint8))
     tex.setflags(write=False)
     return tex
 
 
-def tag_plane(tag: Tag) -> TexturedPlane:
-    """The printed tag (black square of edge ``tag.size`` plus its white border) as a plane."""
-    side = tag.size * TAG_CELLS / TAG_BLACK_CELLS
-    return TexturedPlane(tag_texture(tag.id), tag.T_world_tag, side, side)
+def tag_plane(tag: Tag, family: str = DEFAULT_FAMILY) -> TexturedPlane:
+    """The printed tag (its whole image, ``tag.size`` across the tag edge) as a plane."""
+    side = get_family(family).outer_size(tag.size)
+    return TexturedPlane(tag_texture(tag.id, family), tag.T_world_tag, side, side)
 
 
 def tag_planes(tagmap: TagMap) -> list[TexturedPlane]:
-    return [tag_plane(t) for t in tagmap.tags]
+    return [tag_plane(t, tagmap.family) for t in tagmap.tags]
 
 
 def noise_texture(shape: tuple[int, int], seed: int, *, mean: float = 120.0, std: float = 22.0,
