@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from calibration_store.store import CALIBRATION_FILE, TAGMAP_FILE, default_config_dir
+from core.tag_families import FAMILY_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +150,9 @@ class CameraConfig:
 class TagsConfig:
     """``[tags]``: the AprilTag markers."""
 
-    family: str = setting("tag36h11", "AprilTag family", choices=("tag36h11",))
+    family: str | None = setting(None, "AprilTag family the detector looks for: map (the tag map's own) or "
+                                 "one of them, and then the tag map in force must be of it",
+                                 choices=FAMILY_NAMES, none="map")
     map: Path | None = setting(None, "tag map file (seapose.tagmap/1)",
                                derived=f"<paths.config_dir>/{TAGMAP_FILE}")
     tracking: bool = setting(True, "search only around the tags the filter predicts, the whole frame "

@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 import re
 
+from core.tag_families import FAMILIES
+
 log = logging.getLogger(__name__)
 
 BEARER = [{"bearer": []}]
@@ -54,14 +56,18 @@ _DOC_BODY = {"required": True, "content": {
     "application/json": {"schema": {"oneOf": [_ANY_OBJ, {"type": "array"}]}},
     "multipart/form-data": {"schema": {"type": "object", "properties": {
         "file": {"type": "string", "format": "binary"}}}}}}
+# Ids of any family (the table's largest range); the server checks the map's own range.
+_ID_SCHEMA = {"type": "integer", "minimum": 0, "maximum": max(f.max_id for f in FAMILIES.values()),
+              "description": "id of the tag map's family: " + ", ".join(
+                  f"{f.name} {f.id_range}" for f in FAMILIES.values())}
 _TAG_BODY = {"required": True, "content": {"application/json": {"schema": {
     "type": "object", "properties": {
-        "id": {"type": "integer", "minimum": 0, "maximum": 586},
+        "id": _ID_SCHEMA,
         "size": {"type": "number", "exclusiveMinimum": 0, "description": "black-square edge, m"},
         "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
         "orientation_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}},
     "additionalProperties": False}}}}
-_TAG_ID = _p("tag_id", {"type": "integer", "minimum": 0, "maximum": 586}, "tag36h11 id")
+_TAG_ID = _p("tag_id", _ID_SCHEMA, "tag id, in the range of the map's family")
 _ENTRY_ID = _p("entry_id", {"type": "string"}, "history entry id (from the history list)")
 _MAX_S = _q("max_s", {"type": "number", "minimum": 0, "maximum": 86400},
             "end the stream after this many seconds (0: never)")

@@ -42,6 +42,12 @@ class PipelineOptions:
     fuse: bool = True  # run the EKF (False: tags only)
     dead_reckoning: bool = False  # also dead-reckon on the IMU alone from the first fix (evaluation)
     sigma_px: float = 1.0
+    # ``[tags] family``: the tag map must be of this family (None: any, the detector follows the map)
+    family: str | None = None
+
+
+class FamilyMismatch(ValueError):
+    """The tag map is not of the family the configuration asks for."""
 
 
 @dataclass
@@ -83,6 +89,8 @@ class Pipeline:
         self.calibration = calibration
         self.tagmap = tagmap
         self.options = options or PipelineOptions()
+        if self.options.family is not None and self.options.family != tagmap.family:
+            raise FamilyMismatch(f"the tag map is {tagmap.family} but [tags] family is {self.options.family}")
         # The tag map names the family its ids belong to: the detector looks for that one.
         detector_options = replace(self.options.detector, family=tagmap.family)
         self.detector = TrackingDetector(detector_options, tagmap, calibration.camera,

@@ -382,8 +382,10 @@ class Runtime:
         return path
 
     def apply_tagmap(self, tagmap: TagMap) -> None:
+        """Use ``tagmap`` from the next event on (``FamilyMismatch`` if ``[tags] family`` refuses it)."""
+        pipeline = Pipeline(self.calibration, tagmap, self.options.pipeline)
         self.tagmap = tagmap
-        self._pipeline = Pipeline(self.calibration, tagmap, self.options.pipeline)
+        self._pipeline = pipeline
 
     def start_recording(self, path: str | Path) -> dict:
         from .recorder import Recorder

@@ -13,6 +13,7 @@ from app.api import get_runtime, json_document, json_object
 from app.auth import require_token
 from app.streams import _clean
 from calibration_store.schema import Calibration, SchemaError, Tag, TagMap, _pose
+from core.tag_families import FAMILIES, TagFamilyError
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +113,9 @@ def _tagmap_store():
 
 
 def _apply_tagmap(rt, tm: TagMap) -> dict:
+    want = getattr(getattr(getattr(rt, "options", None), "pipeline", None), "family", None)
+    if want is not None and tm.family != want:
+        raise SchemaError("family", f"the server's [tags] family is {want}, got {tm.family!r}")
     store = _tagmap_store()
     if store is not None:
         _save(lambda: store.save(tm), "tagmap.json")
@@ -122,7 +126,10 @@ def _apply_tagmap(rt, tm: TagMap) -> dict:
 def tagmap_view(rt) -> dict:
     store = _tagmap_store()
     return {"tagmap": rt.tagmap.to_dict(), "persistent": store is not None,
-            "path": None if store is None else str(store.path)}
+            "path": None if store is None else str(store.path),
+            # the map's family (its id range) and every family, for the editor
+            "family": rt.tagmap.tag_family.to_dict(),
+            "families": [f.to_dict() for f in FAMILIES.values()]}
 
 
 @bp.get("/tagmap")
@@ -155,9 +162,12 @@ def _tag_from(body: dict, tag_id: int, base: Tag | None) -> Tag:
     return Tag(tag_id, float(size), _pose(pose_d, "tag"))
 
 
-def _check_id(tag_id: int) -> None:
-    if not 0 <= tag_id < 587:
-        abort(400, description=f"tag id must be a tag36h11 id 0..586, got {tag_id}")
+def _check_id(rt, tag_id: object) -> int:
+    """``tag_id`` if it is an id of the map's family, else a 400 naming the family's range."""
+    try:
+        return rt.tagmap.tag_family.check_id(tag_id)
+    except TagFamilyError as exc:
+        raise SchemaError("id", str(exc)) from None
 
 
 @bp.post("/tagmap/tags")
@@ -165,10 +175,7 @@ def _check_id(tag_id: int) -> None:
 def add_tag():
     rt = get_runtime()
     body = json_object()
-    tid = body.get("id")
-    if not isinstance(tid, int) or isinstance(tid, bool):
-        raise SchemaError("id", f"must be a tag36h11 id 0..586, got {tid!r}")
-    _check_id(tid)
+    tid = _check_id(rt, body.get("id"))
     if tid in rt.tagmap.by_id():
         abort(409, description=f"tag {tid} is already in the map; PATCH /api/v1/tagmap/tags/{tid} to edit it")
     tag = _tag_from(body, tid, None)
@@ -180,7 +187,7 @@ def add_tag():
 @require_token
 def edit_tag(tag_id: int):
     rt = get_runtime()
-    _check_id(tag_id)
+    _check_id(rt, tag_id)
     tags = rt.tagmap.by_id()
     if tag_id not in tags:
         abort(404, description=f"no tag {tag_id} in the map")
@@ -193,7 +200,7 @@ def edit_tag(tag_id: int):
 @require_token
 def delete_tag(tag_id: int):
     rt = get_runtime()
-    _check_id(tag_id)
+    _check_id(rt, tag_id)
     if tag_id not in rt.tagmap.by_id():
         abort(404, description=f"no tag {tag_id} in the map")
     tm = replace(rt.tagmap, tags=tuple(t for t in rt.tagmap.tags if t.id != tag_id))

@@ -29,6 +29,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _ATTITUDE = {"none": "off", "roll_pitch": "roll_pitch", "roll_pitch_yaw": "full"}
 
 
+def detector_options(cfg, tagmap=None):
+    """The pipeline's tag detector settings from the configuration (``[tags]``): one source for
+    ``serve``, ``record``, ``replay`` and ``seapose detect``.
+
+    The family is the tag map's when one is given (the pipeline always detects its map's family),
+    else ``[tags] family``, else tag36h11.
+    """
+    from dataclasses import replace
+
+    from app.pipeline import PipelineOptions
+    from core.tag_families import DEFAULT_FAMILY
+
+    base = PipelineOptions().detector
+    family = tagmap.family if tagmap is not None else (cfg.tags.family or DEFAULT_FAMILY)
+    return replace(base, family=family)
+
+
+def family_problem(cfg, tagmap, where: str) -> str | None:
+    """Why ``tagmap`` cannot be used with ``[tags] family`` (None when it can, or the key is unset)."""
+    want = cfg.tags.family
+    if want is None or tagmap is None or tagmap.family == want:
+        return None
+    return (f"[tags] family is {want} but the tag map of {where} is {tagmap.family}: change one of them "
+            "(family = \"map\" follows the tag map)")
+
+
 def pipeline_options(cfg, *, dead_reckoning: bool = False):
     """The pipeline's options from the ``[filter]`` section (unset keys keep the filter's defaults)
     and ``tags.tracking``: the same for ``serve``, ``record`` and ``replay`` (which also
@@ -51,8 +77,9 @@ def pipeline_options(cfg, *, dead_reckoning: bool = False):
     if f.attitude_source is not None:
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking),
-                           dead_reckoning=dead_reckoning)
+    return PipelineOptions(detector=detector_options(cfg), filter=opts,
+                           tracking=TrackingOptions(enabled=cfg.tags.tracking), dead_reckoning=dead_reckoning,
+                           family=cfg.tags.family)
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -94,6 +121,13 @@ def open_configured_source(cfg, source: str, **overrides):
         tagmap = None if tm_res.is_default else tm_res.tagmap
     rig = open_rig(source, calibration=None if res.is_default else res.calibration, tagmap=tagmap,
                    **{**cfg.rig_options(), **overrides})
+    where = {"live": f"{cfg.tags.map}", "replay": "the recording"}.get(kind, "the simulator")
+    problem = family_problem(cfg, rig.tagmap, where)
+    if problem is not None:
+        rig.close()
+        from app.config import ConfigError
+
+        raise ConfigError(problem)
     return rig, cal_store, res
 
 

@@ -77,8 +77,22 @@
     tr.lastChild.append(save, " ", del);
     return tr;
   }
+  let tagmapView = null;  // the last GET /api/v1/tagmap: the map, its family and every family
+  function showFamilies(v) {
+    const sel = $("tm-family");
+    if (!sel.options.length) {
+      for (const f of v.families) {
+        const o = document.createElement("option");
+        o.value = f.family; o.textContent = `${f.family} (ids ${f.ids[0]}..${f.ids[1]})`;
+        sel.appendChild(o);
+      }
+    }
+    sel.value = v.family.family;
+  }
   async function loadTagmap() {
     const v = await S.api("GET", "/api/v1/tagmap");
+    tagmapView = v;
+    showFamilies(v);
     $("tm-persist").textContent = v.persistent ? v.path : "(in memory: the simulator draws its own world)";
     const t = $("tags");
     t.innerHTML = "<tr><th>id</th><th>size (m)</th><th>position x, y, z (m)</th><th>orientation w, x, y, z</th><th></th></tr>";
@@ -100,8 +114,17 @@
     $("upload").onchange = () => upload($("upload"), "/api/v1/calibration", "cal-msg", loadCalibration);
     $("tm-upload-btn").onclick = () => $("tm-upload").click();
     $("tm-upload").onchange = () => upload($("tm-upload"), "/api/v1/tagmap", "tm-msg", loadTagmap);
+    $("tm-family").onchange = async () => {
+      // the whole map in the new family: the server refuses it (and names the tag) if an id is out of range
+      const doc = Object.assign({}, tagmapView.tagmap, { family: $("tm-family").value });
+      try { await S.api("PUT", "/api/v1/tagmap", doc); say("tm-msg", `Tag map family set to ${doc.family}.`, true); }
+      catch (e) { say("tm-msg", e.message, false); }
+      loadTagmap();
+    };
     $("add-tag").onclick = async () => {
-      const id = prompt("New tag id (0..586):");
+      const ids = tagmapView ? tagmapView.family.ids : [0, 586];
+      const name = tagmapView ? tagmapView.family.family : "tag36h11";
+      const id = prompt(`New ${name} tag id (${ids[0]}..${ids[1]}):`);
       if (id === null) return;
       try {
         await S.api("POST", "/api/v1/tagmap/tags", { id: Number(id), size: 0.1, position: [0, 0, 0], orientation_wxyz: [1, 0, 0, 0] });

@@ -98,7 +98,28 @@ def test_tagmap_upload_validated(live):
             "tags": [{"id": 3, "size": 0.1, "position": [0, 0, 0], "orientation_wxyz": [1, 0, 0, 0]}]}
     assert live.request("PUT", "/api/v1/tagmap", json=good).status_code == 200
     assert [t.id for t in live.runtime.tagmap.tags] == [3]
-    bad = dict(good, family="tag25h9")
+    bad = dict(good, family="tag36h10")  # not an AprilTag 3 family
     r = live.request("PUT", "/api/v1/tagmap", json=bad)
     assert r.status_code == 400 and "family" in r.json()["error"]
     assert [t.id for t in live.runtime.tagmap.tags] == [3]
+
+
+def test_tagmap_of_another_family_sets_the_id_range_and_the_detector(live):
+    before = live.runtime.tagmap.to_dict()
+    doc = {"schema": "seapose.tagmap/1", "family": "tag16h5",
+           "tags": [{"id": 29, "size": 0.1555, "position": [0, 0, 0], "orientation_wxyz": [1, 0, 0, 0]}]}
+    try:
+        r = live.request("PUT", "/api/v1/tagmap", json=doc)
+        assert r.status_code == 200, r.text
+        view = live.get("/api/v1/tagmap").json()
+        assert view["family"]["family"] == "tag16h5" and view["family"]["ids"] == [0, 29]
+        assert {f["family"] for f in view["families"]} >= {"tag36h11", "tagCircle49h12"}
+        assert live.runtime._pipeline.detector.detector.options.family == "tag16h5"
+        r = live.request("POST", "/api/v1/tagmap/tags", json={"id": 30, "size": 0.1})
+        assert r.status_code == 400 and "tag16h5 id 0..29" in r.json()["error"]
+        assert live.request("PATCH", "/api/v1/tagmap/tags/40", json={"size": 0.1}).status_code == 400
+        r = live.request("PUT", "/api/v1/tagmap", json=dict(doc, tags=[dict(doc["tags"][0], id=30)]))
+        assert r.status_code == 400 and "tags[0].id" in r.json()["error"]
+        assert [t.id for t in live.runtime.tagmap.tags] == [29]  # nothing changed
+    finally:
+        live.request("PUT", "/api/v1/tagmap", json=before)

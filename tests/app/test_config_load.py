@@ -112,7 +112,7 @@ def test_relative_paths_resolve_against_the_file(tmp_path):
         ('[source]\nscenario = "../tank"\n', "source.scenario", "a name"),
         ('[server]\nhost = "my host"\n', "server.host", "host name"),
         ("[source]\nseed = -1\n", "source.seed", "0.."),
-        ('[tags]\nfamily = "tag25h9"\n', "tags.family", "tag36h11"),
+        ('[tags]\nfamily = "tag36h10"\n', "tags.family", "tag16h5"),
         ("[filter]\ngyro_noise_density = -1e-4\n", "filter.gyro_noise_density", "1e-07..1"),
         ("[filter]\npixel_sigma_px = nan\n", "filter.pixel_sigma_px", "finite"),
         ('[filter]\nattitude_source = "magnetometer"\n', "filter.attitude_source", "roll_pitch"),

@@ -1,4 +1,4 @@
-"""core.tag_families: the table, the library's code tables drawn upright, and the detector reading them back."""
+"""core.tag_families: the table, the library's code tables drawn upright, read back by the detector."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The simulator draws any AprilTag family upright: the detector finds the right ids at the projected corners."""
+"""The simulator draws any AprilTag family upright: the detector finds the right ids at the true corners."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from drivers.sim.world import project_points
 from fusion.detect import DetectorOptions, TagDetector
 
 
-@pytest.mark.parametrize("family", ["tag16h5", "tag25h9", "tagStandard41h12", "tagCircle21h7", "tagCustom48h12"])
+@pytest.mark.parametrize("family", ["tag16h5", "tag25h9", "tagStandard41h12", "tagCircle21h7",
+                                    "tagCustom48h12"])
 def test_rendered_family_matches_the_detector(family):
     rig = SimRig("extrinsics", duration_s=0.1, family=family, imu=False)
     assert rig.tagmap.family == family
