@@ -1,5 +1,12 @@
 """The processing chain every front end shares: frame -> tags -> tag pose -> EKF, IMU -> EKF.
 
+Without an IMU (a camera-only recording, a rig without a BNO055, an IMU that died) the chain
+runs the camera-only estimator of ``fusion.vision_only`` instead of the EKF, and says so (log,
+``status()``, the replay summary): the EKF is never fed frames without IMU samples to propagate
+on. The estimator in charge is chosen at each frame: the EKF while IMU samples arrive (the last
+one within ``imu_timeout_s`` of the frame), the camera-only one otherwise; the camera-only one
+sees every frame, so it is ready when the IMU goes.
+
 One ``Pipeline`` is fed events (``ImuSample`` / ``Frame``) in arrival order by the
 server's runtime thread, by ``seapose replay`` and by ``seapose record``; it has no
 threads and no I/O of its own, so the same recording gives the same numbers
@@ -25,6 +32,7 @@ from fusion.detect import Detection, DetectorOptions
 from fusion.geometry import Pose
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
+from fusion.vision_only import VisionOnlyEstimator, VisionOnlyOptions
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +52,10 @@ class PipelineOptions:
     sigma_px: float = 1.0
     # ``[tags] family``: the tag map must be of this family (None: any, the detector follows the map)
     family: str | None = None
+    # An IMU silent this long at a frame's time is gone: the camera-only estimator takes over. Well
+    # above the BNO055's 10 ms period and its occasional UART stalls, well below a tag outage.
+    imu_timeout_s: float = 0.5
+    vision: VisionOnlyOptions | None = None  # None: defaults, with the filter's pixel sigma
 
 
 class FamilyMismatch(ValueError):
@@ -66,6 +78,11 @@ class FrameResult:
     detect_ms: float
     pose_ms: float
     update_ms: float
+    mode: str = "ekf"  # the estimator in charge: "ekf" or "vision_only"
+    fused_state: str | None = None  # its state at the frame ("tracking", "vision_only", ...)
+
+
+MODE_EKF, MODE_VISION = "ekf", "vision_only"
 
 
 def _make_filter(calibration: Calibration, tagmap: TagMap, options):
@@ -96,15 +113,31 @@ class Pipeline:
         self.detector = TrackingDetector(detector_options, tagmap, calibration.camera,
                                          self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
+        self.vision = self._make_vision() if self.options.fuse else None
         self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)
         self.n_imu = 0
         self.n_frames = 0
         self.n_detections = 0
+        self.n_vision_frames = 0
+        self.mode: str | None = None  # set at the first frame
+        self.mode_changes: list[dict] = []  # {"t_ns", "mode", "why"}, in order
+        self._last_imu_t: int | None = None  # IMU clock
+        self._offset_ns = int(round(calibration.extrinsics.time_offset_s * 1e9))
+
+    def _make_vision(self) -> VisionOnlyEstimator:
+        vo = self.options.vision
+        if vo is None:
+            fo = getattr(self.filter, "options", None)
+            vo = VisionOnlyOptions(pixel_sigma_px=fo.pixel_sigma_px if fo is not None else 0.5,
+                                   tag_pose_sigma_px=self.options.sigma_px)
+        return VisionOnlyEstimator(self.calibration.extrinsics.T_imu_cam, vo)
 
     # -- events -------------------------------------------------------------------------
     def process_imu(self, sample: ImuSample) -> None:
         """Propagate the filter(s)."""
         self.n_imu += 1
+        t = int(sample.t_ns)
+        self._last_imu_t = t if self._last_imu_t is None else max(self._last_imu_t, t)
         if self.filter is not None:
             self.filter.add_imu(sample)
         if self.dead_reckoner is not None:
@@ -116,13 +149,62 @@ class Pipeline:
         Built on demand: callers that publish at a lower rate than the IMU's need not pay for
         it at every sample.
         """
-        return self.filter.estimate() if self.filter is not None else None
+        if self.filter is None:
+            return None
+        if self.mode == MODE_VISION:
+            return self.vision.estimate()
+        est = self.filter.estimate()
+        return est if est is not None else self.vision.estimate()
+
+    @property
+    def imu(self) -> str:
+        """"none" (no IMU sample yet), "lost" (the IMU went silent) or "bno055"."""
+        if self.n_imu == 0:
+            return "none"
+        return "lost" if self.mode == MODE_VISION else "bno055"
+
+    def status(self) -> dict | None:
+        """The estimator in charge: its ``status()`` plus ``mode``, ``imu`` and the mode changes."""
+        if self.filter is None:
+            return None
+        vision = self.mode == MODE_VISION or (self.mode is None and self.n_imu == 0)
+        st = dict(self.vision.status() if vision else self.filter.status())
+        st["mode"] = MODE_VISION if vision else MODE_EKF
+        st["imu"] = self.imu
+        st["mode_changes"] = self.mode_changes[-10:]
+        return st
+
+    def _choose_mode(self, frame: Frame) -> str:
+        """EKF while IMU samples arrive, the camera-only estimator otherwise; logs every change."""
+        t_imu = frame.t_ns + self._offset_ns
+        live = (self._last_imu_t is not None
+                and t_imu - self._last_imu_t <= self.options.imu_timeout_s * 1e9)
+        mode = MODE_EKF if live else MODE_VISION
+        if mode == self.mode:
+            return mode
+        if mode == MODE_VISION and self._last_imu_t is None:
+            why = "no IMU samples"
+            log.warning("no IMU: running vision-only (tag poses with a constant-velocity model, no EKF)")
+        elif mode == MODE_VISION:
+            why = f"IMU silent for {(t_imu - self._last_imu_t) * 1e-9:.2f} s"
+            log.warning("%s: switching to vision-only (tag poses with a constant-velocity model)", why)
+        else:
+            why = "IMU samples arrive"
+            if self.mode is not None:
+                log.warning("%s: switching from vision-only to the EKF (IMU + tags)", why)
+        if self.mode is not None or mode == MODE_VISION:
+            self.mode_changes.append({"t_ns": int(frame.t_ns), "mode": mode, "why": why})
+        self.mode = mode
+        return mode
 
     def detect(self, frame: Frame) -> list[Detection]:
-        """Tags in ``frame``, searched around the filter's prediction at its exposure when tracking."""
+        """Tags in ``frame``, searched around the estimator's prediction at its exposure when tracking."""
         pred = None
         if self.filter is not None and self.options.tracking.enabled:
-            pred = self.filter.predict_camera(frame.t_ns)
+            if self.mode == MODE_VISION:
+                pred = self.vision.predict_camera(frame.t_ns)
+            else:
+                pred = self.filter.predict_camera(frame.t_ns)
         if pred is None:
             return self.detector.detect(frame.gray)
         return self.detector.detect(frame.gray, *pred)
@@ -130,6 +212,7 @@ class Pipeline:
     def process_frame(self, frame: Frame) -> FrameResult:
         """Detect, locate, fuse."""
         self.n_frames += 1
+        mode = self._choose_mode(frame) if self.filter is not None else MODE_EKF
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()
@@ -137,17 +220,24 @@ class Pipeline:
         tag_pose = estimate_camera_pose(detections, self.tagmap, self.calibration.camera,
                                         sigma_px=self.options.sigma_px)
         t2 = time.perf_counter()
-        update = None
+        update = fused = None
         if self.filter is not None:
-            update = self.filter.add_frame(frame.t_ns, detections, tag_pose)
-            if self.options.dead_reckoning and self.dead_reckoner is None:
-                self._start_dead_reckoning()
+            vision_update = self.vision.add_frame(frame.t_ns, tag_pose)
+            if mode == MODE_VISION:
+                self.n_vision_frames += 1
+                update, fused = vision_update, vision_update.estimate
+            else:
+                update = self.filter.add_frame(frame.t_ns, detections, tag_pose)
+                if self.options.dead_reckoning and self.dead_reckoner is None:
+                    self._start_dead_reckoning()
+                # The state at the exposure time once this frame is in: causal, available with the
+                # frame's latency (from the history when the frame itself was refused).
+                fused = getattr(update, "estimate", None)
+                if fused is None:
+                    fused = self.filter.estimate_at(frame.t_ns)
+                if fused is None and self.filter.estimate() is None:
+                    fused = vision_update.estimate  # the EKF has not started yet: the camera-only pose
         t3 = time.perf_counter()
-        # The state at the exposure time once this frame is in: causal, available with the
-        # frame's latency (from the history when the frame itself was refused).
-        fused = getattr(update, "estimate", None)
-        if fused is None and self.filter is not None:
-            fused = self.filter.estimate_at(frame.t_ns)
         imu_only = None
         if self.dead_reckoner is not None:
             imu_only = self.dead_reckoner.camera_pose_at(frame.t_ns)
@@ -164,6 +254,8 @@ class Pipeline:
             detect_ms=(t1 - t0) * 1e3,
             pose_ms=(t2 - t1) * 1e3,
             update_ms=(t3 - t2) * 1e3,
+            mode=mode,
+            fused_state=None if fused is None else fused.state,
         )
         return result
 
@@ -190,6 +282,7 @@ def run_headless(
     *,
     options: PipelineOptions | None = None,
     out_tum: str | Path | None = None,
+    out_tum_tags: str | Path | None = None,
     report_dir: str | Path | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
 ) -> HeadlessResult:
@@ -232,7 +325,15 @@ def run_headless(
         "tracking": pipe.detector.stats.to_dict(),
     }
     if pipe.filter is not None:
-        summary["filter"] = _jsonable(pipe.filter.status())
+        summary["imu"] = "none" if pipe.n_imu == 0 else ("partial" if pipe.n_vision_frames else "bno055")
+        summary["estimator"] = MODE_VISION if pipe.n_imu == 0 else MODE_EKF
+        summary["vision_only_frames"] = pipe.n_vision_frames
+        summary["mode_changes"] = _jsonable(pipe.mode_changes[:50])
+        summary["frames_with_estimate"] = sum(1 for f in frames if f.fused_T_world_cam is not None)
+        if pipe.n_imu:
+            summary["filter"] = _jsonable(pipe.filter.status())
+        if pipe.n_vision_frames:
+            summary["vision_only"] = _jsonable(pipe.vision.status())
     if out_tum is not None:
         from app.exporters.tum import tum_line
 
@@ -240,6 +341,13 @@ def run_headless(
             for f in frames:
                 if f.fused_T_world_cam is not None:
                     fh.write(tum_line(f.t_ns, f.fused_T_world_cam) + "\n")
+    if out_tum_tags is not None:
+        from app.exporters.tum import tum_line
+
+        with open(out_tum_tags, "w", encoding="ascii") as fh:
+            for f in frames:
+                if f.tag_pose is not None:
+                    fh.write(tum_line(f.t_ns, f.tag_pose.T_world_cam) + "\n")
     if frames and all(f.truth is not None for f in frames):
         summary["accuracy"] = _evaluate(frames, report_dir)
     return HeadlessResult(summary=summary, frames=frames)

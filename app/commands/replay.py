@@ -1,4 +1,5 @@
-"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR]`: the pipeline over a recording, headless."""
+"""`seapose replay FILE.mcap [--out-tum FILE] [--out-tum-tags FILE] [--report DIR]`: the pipeline over a
+recording, headless; a recording without ``/imu`` runs vision-only and says so."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ HELP = "run the pipeline over a recording as fast as it can; prints one JSON sum
 def add_arguments(p) -> None:
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument("--out-tum", metavar="FILE", help="causal fused T_world_cam, one line a frame (TUM)")
+    p.add_argument("--out-tum-tags", metavar="FILE",
+                   help="tag-only T_world_cam, one line a frame with a fix (TUM)")
     p.add_argument("--report", metavar="DIR", help="accuracy report (plots, tables) when ground truth exists")
     p.add_argument("--config", type=Path, default=None,
                    help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
@@ -24,14 +27,17 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from app.commands.serve import pipeline_options
+    from dataclasses import replace
+
+    from app.commands.serve import family_problem, pipeline_options
     from app.config import ConfigError, load_config
     from app.pipeline import run_headless
-    from drivers.recording_format import RecordingError
+    from drivers.recording_format import TOPIC_IMU, RecordingError
     from drivers.replay import ReplayRig
 
     try:
-        options = pipeline_options(load_config(args.config), dead_reckoning=True)
+        cfg = load_config(args.config)
+        options = pipeline_options(cfg, dead_reckoning=True)
     except ConfigError as exc:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
@@ -43,14 +49,30 @@ def run(args) -> int:
     except OSError as exc:
         print(f"seapose replay: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    warnings = []
+    problem = family_problem(cfg, rig.tagmap, "the recording")
+    if problem is not None:
+        # the recording's tag map is what its tags are: replay it with that family
+        warnings.append(problem + "; replayed with the recording's")
+        log.warning("%s", warnings[-1])
+        options = replace(options, family=None)
+    if rig.recording.count(TOPIC_IMU) == 0:
+        log.warning("%s has no /imu: it runs without an IMU, vision-only (tag poses with a "
+                    "constant-velocity model)", args.file)
     try:
-        result = run_headless(rig, options=options, out_tum=args.out_tum, report_dir=args.report)
+        result = run_headless(rig, options=options, out_tum=args.out_tum, out_tum_tags=args.out_tum_tags,
+                              report_dir=args.report)
+    except OSError as exc:
+        print(f"seapose replay: cannot write: {exc}", file=sys.stderr)
+        return 1
     finally:
         rig.close()
         rig.recording.close()
     summary = dict(result.summary)
     summary["file"] = args.file
     summary["truncated"] = rig.recording.truncated
-    summary["warnings"] = list(rig.warnings)
+    summary["warnings"] = warnings + list(rig.warnings)
+    if summary.get("imu") == "none":
+        summary["warnings"].append("no IMU in the recording: ran vision-only")
     print(json.dumps(summary))
     return 0

@@ -1,0 +1,391 @@
+"""Camera-only pose estimation: a constant-velocity Kalman filter over the tag-only camera poses.
+
+Used instead of the EKF when there is no IMU (a recording without ``/imu``, a rig without a
+BNO055, an IMU that died). The state is the camera's pose and its rates,
+
+    x = [p_world_cam (3), v_world (3), R_world_cam (SO(3)), w_cam (3)],
+
+with a 12-dim error state ``[dp, dv, dtheta, dw]`` (``dtheta`` on the right, camera frame, as
+``fusion.tag_pose.TagPoseResult.cov_cam``; ``w_cam`` the angular rate in the camera frame).
+Between frames the motion is a constant velocity and angular rate driven by white
+acceleration and angular acceleration noise (the "nearly constant velocity" model), so the
+covariance grows honestly while no tag is seen: the position 1-sigma grows as
+``sqrt(q t^3 / 3)`` on top of the velocity's uncertainty. Each frame's tag-only pose (with its
+Gauss-Newton covariance, scaled to the configured pixel noise) is one 6-dof measurement,
+gated by its NIS.
+
+References
+----------
+Bar-Shalom, Li, Kirubarajan, "Estimation with Applications to Tracking and Navigation", 2001,
+sec. 6.2.2 (continuous white-noise acceleration model, its ``Q``); Sola, Deray, Atchuthan, "A
+micro Lie theory for state estimation in robotics", 2018 (right perturbations on SO(3)).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from fusion.geometry import Pose, exp_so3, log_so3
+
+log = logging.getLogger(__name__)
+
+DIM = 12
+P_SL, V_SL, TH_SL, W_SL = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+STATE = "vision_only"
+
+
+@dataclass(frozen=True)
+class VisionOnlyOptions:
+    """Settings of the camera-only estimator.
+
+    Attributes
+    ----------
+    accel_noise : float
+        White acceleration noise density of the motion model, m/s^2/sqrt(Hz) (a diver's or an
+        ROV's camera: changes of speed of ~0.3 m/s within a second).
+    angular_accel_noise : float
+        White angular acceleration noise density, rad/s^2/sqrt(Hz).
+    pixel_sigma_px : float
+        Tag corner noise (1 sigma) the tag pose covariance is scaled to, px.
+    tag_pose_sigma_px : float
+        Pixel sigma the tag poses' ``cov_cam`` was computed for (the pipeline's ``sigma_px``).
+    gate_probability : float
+        Chi-square gate of a tag pose (6 dof).
+    init_max_ambiguity, init_max_reproj_px : float
+        A pose good enough to start from: several tags, or one with IPPE's error ratio below this
+        and a reprojection RMS below ``init_max_reproj_px``.
+    init_sigma_velocity, init_sigma_rate : float
+        1-sigma of the unknown velocity (m/s) and angular rate (rad/s) at the start.
+    divergence_frames : int
+        This many gated frames in a row restart the estimator from the next good pose.
+    tracking_timeout_s : float
+        ``seconds_since_tag`` above this: no longer following the tags (the state becomes "coasting"
+        while the position 1-sigma is below ``lost_sigma_m``).
+    lost_sigma_m : float
+        Largest position 1-sigma before the state is "lost" (and restarts at the next good pose).
+    """
+
+    accel_noise: float = 0.5
+    angular_accel_noise: float = 0.5
+    pixel_sigma_px: float = 0.5
+    tag_pose_sigma_px: float = 1.0
+    gate_probability: float = 0.9999
+    init_max_ambiguity: float = 0.3
+    init_max_reproj_px: float = 3.0
+    init_sigma_velocity: float = 0.5
+    init_sigma_rate: float = 1.0
+    divergence_frames: int = 10
+    tracking_timeout_s: float = 0.5
+    lost_sigma_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("accel_noise", "angular_accel_noise", "pixel_sigma_px", "tag_pose_sigma_px",
+                     "init_sigma_velocity", "init_sigma_rate", "lost_sigma_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        if not 0 < self.gate_probability < 1:
+            raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability!r}")
+        if self.divergence_frames < 1:
+            raise ValueError("divergence_frames must be >= 1")
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class VisionEstimate:
+    """The camera-only state at one instant: the fields of ``fusion.filter.FusedEstimate`` its
+    consumers read (poses, velocity, sigmas, state), without IMU biases.
+
+    Attributes
+    ----------
+    t_ns : int                        camera clock, ns
+    T_world_cam, T_world_imu : Pose   (the IMU pose through ``T_imu_cam``, for the 3D view)
+    v_world : numpy.ndarray (3,)      camera velocity, m/s
+    w_cam : numpy.ndarray (3,)        angular rate, camera frame, rad/s
+    P : numpy.ndarray (12, 12)        error-state covariance [dp, dv, dtheta (cam), dw]
+    sigma_position_m : numpy.ndarray (3,)
+    sigma_attitude_rad : numpy.ndarray (3,)   camera axes
+    state : str                       "vision_only", "coasting" or "lost"
+    seconds_since_tag : float         since the last accepted tag pose, s
+    """
+
+    t_ns: int
+    T_world_cam: Pose
+    T_world_imu: Pose
+    v_world: np.ndarray
+    w_cam: np.ndarray
+    P: np.ndarray
+    sigma_position_m: np.ndarray
+    sigma_attitude_rad: np.ndarray
+    state: str
+    seconds_since_tag: float
+
+    @property
+    def sigma_velocity_mps(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.P)[V_SL], 0.0, None))
+
+    def to_dict(self) -> dict:
+        """JSON for ``/api/v1/pose``, the keys of ``FusedEstimate.to_dict`` that apply (no biases)."""
+
+        def f(v):
+            return [float(a) for a in v]
+
+        return {
+            "t_ns": int(self.t_ns),
+            "state": self.state,
+            "estimator": STATE,
+            "seconds_since_tag": float(self.seconds_since_tag),
+            "T_world_cam": self.T_world_cam.to_dict(),
+            "T_world_imu": self.T_world_imu.to_dict(),
+            "velocity_world_mps": f(self.v_world),
+            "angular_rate_cam_radps": f(self.w_cam),
+            "sigma": {
+                "position_m": f(self.sigma_position_m),
+                "attitude_rad": f(self.sigma_attitude_rad),
+                "velocity_mps": f(self.sigma_velocity_mps),
+            },
+        }
+
+
+@dataclass(frozen=True)
+class VisionUpdate:
+    """What one frame did (the keys of ``fusion.filter.FrameUpdate.to_dict``).
+
+    ``reason``: "ok", "initialized", "reinitialized", "no_tag_pose", "not_initialized: ...",
+    "ambiguous_single_tag", "gate", "too_old".
+    """
+
+    t_ns: int
+    accepted: bool
+    reason: str
+    n_tags: int = 0
+    mahalanobis: float = float("nan")
+    gate: float = float("nan")
+    reinitialized: bool = False
+    estimate: VisionEstimate | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        def num(v):
+            return None if v is None or not math.isfinite(v) else float(v)
+
+        return {"t_ns": int(self.t_ns), "accepted": bool(self.accepted), "reason": self.reason,
+                "n_tags": int(self.n_tags), "n_corners": 4 * int(self.n_tags), "innovation_rms_px": None,
+                "mahalanobis": num(self.mahalanobis), "gate": num(self.gate),
+                "reinitialized": bool(self.reinitialized), "n_rejected_tags": 0, "latency_s": 0.0,
+                "estimator": STATE}
+
+
+def _process(dt: float, w_cam: np.ndarray, qa: float, qw: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) of the error state over ``dt`` s (Bar-Shalom 6.2.2 per axis; attitude on the right)."""
+    eye = np.eye(3)
+    F = np.eye(DIM)
+    F[P_SL, V_SL] = eye * dt
+    F[TH_SL, TH_SL] = exp_so3(-w_cam * dt)  # R_true = R Exp(dth): dth moves into the new body frame
+    F[TH_SL, W_SL] = eye * dt
+    Q = np.zeros((DIM, DIM))
+    for (a, b), q in (((P_SL, V_SL), qa), ((TH_SL, W_SL), qw)):
+        Q[a, a] = eye * (q * dt**3 / 3.0)
+        Q[a, b] = Q[b, a] = eye * (q * dt**2 / 2.0)
+        Q[b, b] = eye * (q * dt)
+    return F, Q
+
+
+class VisionOnlyEstimator:
+    """Constant-velocity filter of ``T_world_cam`` over tag poses (see the module docstring).
+
+    Parameters
+    ----------
+    T_imu_cam : Pose
+        Only to report ``T_world_imu`` alongside ``T_world_cam``.
+    options : VisionOnlyOptions or None
+    """
+
+    def __init__(self, T_imu_cam: Pose | None = None, options: VisionOnlyOptions | None = None):
+        self.options = options or VisionOnlyOptions()
+        self._T_cam_imu = (T_imu_cam or Pose(np.eye(3), np.zeros(3))).inverse()
+        o = self.options
+        self._qa = o.accel_noise**2
+        self._qw = o.angular_accel_noise**2
+        self._r_scale = (o.pixel_sigma_px / o.tag_pose_sigma_px) ** 2
+        self._gate = math.sqrt(float(chi2.ppf(o.gate_probability, 6)))
+        self._t: int | None = None
+        self._p = np.zeros(3)
+        self._v = np.zeros(3)
+        self._R = np.eye(3)
+        self._w = np.zeros(3)
+        self._P = np.eye(DIM)
+        self._last_tag_t: int | None = None
+        self._fails = 0
+        self._restart: str | None = None
+        self._reinit_count = 0
+        self._reinit_reason: str | None = None
+        self._last_update: VisionUpdate | None = None
+        self._counts = {"frames": 0, "accepted": 0, "rejected": 0, "no_tag_pose": 0}
+
+    @property
+    def initialized(self) -> bool:
+        return self._t is not None
+
+    # ------------------------------------------------------------------ model
+    def _predicted(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(p, R, P, dt) propagated to ``t_ns`` without storing it."""
+        dt = max(0.0, (t_ns - self._t) * 1e-9)
+        if dt == 0.0:
+            return self._p, self._R, self._P, 0.0
+        F, Q = _process(dt, self._w, self._qa, self._qw)
+        return self._p + self._v * dt, self._R @ exp_so3(self._w * dt), F @ self._P @ F.T + Q, dt
+
+    def _propagate(self, t_ns: int) -> None:
+        self._p, self._R, self._P, _ = self._predicted(t_ns)
+        self._t = max(self._t, t_ns)
+
+    def _good_fix(self, tag_pose) -> bool:
+        o = self.options
+        return (tag_pose is not None and tag_pose.reproj_rms_px <= o.init_max_reproj_px
+                and (tag_pose.n_tags > 1 or tag_pose.ambiguity <= o.init_max_ambiguity))
+
+    def _initialize(self, t_ns: int, tag_pose, why: str | None) -> VisionUpdate:
+        o = self.options
+        T = tag_pose.T_world_cam
+        self._t, self._p, self._R = int(t_ns), T.t.copy(), T.R.copy()
+        self._v, self._w = np.zeros(3), np.zeros(3)
+        P = np.zeros((DIM, DIM))
+        cov = tag_pose.cov_cam * self._r_scale  # [dtheta, dp]
+        P[TH_SL, TH_SL] = cov[:3, :3]
+        P[P_SL, P_SL] = cov[3:, 3:]
+        P[P_SL, TH_SL] = cov[3:, :3]
+        P[TH_SL, P_SL] = cov[:3, 3:]
+        P[V_SL, V_SL] = np.eye(3) * o.init_sigma_velocity**2
+        P[W_SL, W_SL] = np.eye(3) * o.init_sigma_rate**2
+        self._P = P
+        self._last_tag_t = int(t_ns)
+        self._fails = 0
+        self._restart = None
+        if why is not None:
+            self._reinit_count += 1
+            self._reinit_reason = why
+            log.warning("vision-only estimator restarted from a tag pose: %s", why)
+        else:
+            log.info("vision-only estimator started from a %d-tag pose", tag_pose.n_tags)
+        return VisionUpdate(int(t_ns), True, "reinitialized" if why else "initialized", tag_pose.n_tags,
+                            reinitialized=why is not None, estimate=self._estimate(self._t))
+
+    # ------------------------------------------------------------------ frames
+    def add_frame(self, t_ns: int, tag_pose) -> VisionUpdate:
+        """Apply one frame's tag-only pose (a ``TagPoseResult`` or None) at its exposure time."""
+        self._counts["frames"] += 1
+        t = int(t_ns)
+        up = self._add(t, tag_pose)
+        self._last_update = up
+        self._counts["accepted" if up.accepted else ("no_tag_pose" if tag_pose is None else "rejected")] += 1
+        return up
+
+    def _add(self, t: int, tag_pose) -> VisionUpdate:
+        o = self.options
+        if self._t is None:
+            if not self._good_fix(tag_pose):
+                why = "no tag pose" if tag_pose is None else "no unambiguous tag pose yet"
+                return VisionUpdate(t, False, f"not_initialized: {why}")
+            return self._initialize(t, tag_pose, None)
+        if t < self._t:
+            return VisionUpdate(t, False, "too_old")
+        self._propagate(t)
+        if self._restart is None and self._state_name(t) == "lost":
+            self._restart = "position 1-sigma above lost_sigma_m"
+        if self._restart is not None and self._good_fix(tag_pose):
+            return self._initialize(t, tag_pose, self._restart)
+        if tag_pose is None:
+            return VisionUpdate(t, False, "no_tag_pose", estimate=self._estimate(t))
+        if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
+            return VisionUpdate(t, False, "ambiguous_single_tag", 1, estimate=self._estimate(t))
+        T = tag_pose.T_world_cam
+        y = np.concatenate([log_so3(self._R.T @ T.R), T.t - self._p])  # [dtheta, dp], as cov_cam
+        H = np.zeros((6, DIM))
+        H[:3, TH_SL] = np.eye(3)
+        H[3:, P_SL] = np.eye(3)
+        Rm = tag_pose.cov_cam * self._r_scale
+        S = H @ self._P @ H.T + Rm
+        try:
+            S_inv_y = np.linalg.solve(S, y)
+        except np.linalg.LinAlgError:
+            return VisionUpdate(t, False, "singular", tag_pose.n_tags, estimate=self._estimate(t))
+        d = math.sqrt(max(float(y @ S_inv_y), 0.0))
+        if d > self._gate:
+            self._fails += 1
+            if self._fails >= o.divergence_frames and self._good_fix(tag_pose):
+                return self._initialize(t, tag_pose, f"{self._fails} consecutive tag poses failed the gate")
+            return VisionUpdate(t, False, "gate", tag_pose.n_tags, d, self._gate, estimate=self._estimate(t))
+        K = np.linalg.solve(S, H @ self._P).T  # P H^T S^-1 (S and P symmetric)
+        dx = K @ y
+        IKH = np.eye(DIM) - K @ H
+        self._P = IKH @ self._P @ IKH.T + K @ Rm @ K.T  # Joseph form: stays symmetric positive
+        self._P = 0.5 * (self._P + self._P.T)
+        self._p = self._p + dx[P_SL]
+        self._v = self._v + dx[V_SL]
+        self._R = self._R @ exp_so3(dx[TH_SL])
+        self._w = self._w + dx[W_SL]
+        self._fails = 0
+        self._last_tag_t = t
+        return VisionUpdate(t, True, "ok", tag_pose.n_tags, d, self._gate, estimate=self._estimate(t))
+
+    # ------------------------------------------------------------------ outputs
+    def _state_name(self, t: int, P: np.ndarray | None = None) -> str:
+        P = self._P if P is None else P
+        sig = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
+        if sig > self.options.lost_sigma_m or not np.isfinite(self._p).all():
+            return "lost"
+        since = (t - self._last_tag_t) * 1e-9 if self._last_tag_t is not None else math.inf
+        return STATE if since <= self.options.tracking_timeout_s else "coasting"
+
+    def _estimate(self, t: int) -> VisionEstimate:
+        p, R, P, _ = self._predicted(t)
+        T_world_cam = Pose(R, p)
+        d = np.clip(np.diag(P), 0.0, None)
+        since = (t - self._last_tag_t) * 1e-9 if self._last_tag_t is not None else math.inf
+        return VisionEstimate(
+            t_ns=int(t), T_world_cam=T_world_cam, T_world_imu=T_world_cam @ self._T_cam_imu,
+            v_world=self._v.copy(), w_cam=self._w.copy(), P=P.copy(), sigma_position_m=np.sqrt(d[P_SL]),
+            sigma_attitude_rad=np.sqrt(d[TH_SL]), state=self._state_name(t, P), seconds_since_tag=since)
+
+    def estimate_at(self, t_ns: int) -> VisionEstimate | None:
+        """The state predicted to ``t_ns`` (not before the latest frame); None before the first fix."""
+        if self._t is None or t_ns < self._t:
+            return None
+        return self._estimate(int(t_ns))
+
+    def estimate(self) -> VisionEstimate | None:
+        """The state at the latest frame; None before the first fix."""
+        return None if self._t is None else self._estimate(self._t)
+
+    def predict_camera(self, t_ns: int) -> tuple[Pose, float, float] | None:
+        """(``T_world_cam`` at ``t_ns``, largest position 1-sigma m, largest attitude 1-sigma rad): where
+        the tracking detector searches (as ``PoseFilter.predict_camera``); None when not following."""
+        if self._t is None or self._restart is not None or t_ns < self._t:
+            return None
+        p, R, P, _ = self._predicted(int(t_ns))
+        d = np.diagonal(P)
+        return Pose(R, p), math.sqrt(max(d[0], d[1], d[2], 0.0)), math.sqrt(max(d[6], d[7], d[8], 0.0))
+
+    def status(self) -> dict:
+        """State, counts, the last update and restarts (JSON-ready; the keys of ``PoseFilter.status``)."""
+        est = self.estimate()
+        return {
+            "state": "initializing" if est is None else est.state,
+            "estimator": STATE,
+            "initialized": est is not None,
+            "t_ns": None if est is None else int(est.t_ns),
+            "seconds_since_tag": None if est is None else float(est.seconds_since_tag),
+            "counts": dict(self._counts),
+            "consecutive_gate_failures": self._fails,
+            "reinit_count": self._reinit_count,
+            "reinit_reason": self._reinit_reason,
+            "last_update": None if self._last_update is None else self._last_update.to_dict(),
+            "options": self.options.to_dict(),
+        }
