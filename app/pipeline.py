@@ -52,9 +52,11 @@ class PipelineOptions:
     sigma_px: float = 1.0
     # ``[tags] family``: the tag map must be of this family (None: any, the detector follows the map)
     family: str | None = None
-    # An IMU silent this long at a frame's time is gone: the camera-only estimator takes over. Well
-    # above the BNO055's 10 ms period and its occasional UART stalls, well below a tag outage.
-    imu_timeout_s: float = 0.5
+    # An IMU silent this long at a frame's time is gone: the camera-only estimator takes over. 15
+    # BNO055 periods: a live frame arrives after the samples up to its exposure plus its latency, so
+    # only a real stall trips it; and past the filter's max_imu_gap_s the EKF only extrapolates (it
+    # drifted 1 cm in 0.13 s and 10 cm in 0.5 s on the bench scenario, gating the tags meanwhile).
+    imu_timeout_s: float = 0.15
     vision: VisionOnlyOptions | None = None  # None: defaults, with the filter's pixel sigma
 
 
