@@ -135,6 +135,10 @@ class Recorder:
     def write_estimate(self, t_ns: int, T_world_cam: Pose) -> bool:
         return self._put(rf.TOPIC_ESTIMATE, t_ns, T_world_cam, None)
 
+    def write_tag_pose(self, t_ns: int, T_world_cam: Pose) -> bool:
+        """The tag-only pose of the frame exposed at ``t_ns`` (``/estimate/tag_pose``)."""
+        return self._put(rf.TOPIC_TAG_POSE, t_ns, T_world_cam, None)
+
     def _put(self, topic: str, t_ns: int, payload, arrival_ns: int | None) -> bool:
         with self._lock:
             if not self._accepting:

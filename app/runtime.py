@@ -202,6 +202,10 @@ class Runtime:
                 rec.write_frame(event)
                 if event.T_world_cam_true is not None:
                     rec.write_ground_truth(event.t_ns, event.T_world_cam_true)
+                if result.tag_pose is not None:
+                    rec.write_tag_pose(event.t_ns, result.tag_pose.T_world_cam)
+            if result.mode == "vision_only":
+                self._on_vision_estimate(event.t_ns, recording=rec is not None)
         elif isinstance(event, ImuSample):
             self._pipeline.process_imu(event)
             self._rate["imu"].tick()
@@ -229,6 +233,20 @@ class Runtime:
         if recording and self._recorder is not None:
             self._recorder.write_estimate(sample.t_ns, est.T_world_cam)
         if publish:
+            self._t_pub["pose"] = now
+            with self._lock:
+                self._snap["fused"] = _fused_dict(est)
+            self.bus.publish("pose", self._pose_payload())
+
+    def _on_vision_estimate(self, t_ns: int, *, recording: bool) -> None:
+        """Without an IMU the estimate moves at frames: publish (and record) it there."""
+        est = self._pipeline.estimate()
+        if est is None:
+            return
+        if recording and self._recorder is not None:
+            self._recorder.write_estimate(t_ns, est.T_world_cam)
+        now = time.monotonic()
+        if now - self._t_pub["pose"] >= 1.0 / self.options.pose_publish_hz:
             self._t_pub["pose"] = now
             with self._lock:
                 self._snap["fused"] = _fused_dict(est)
@@ -323,6 +341,7 @@ class Runtime:
         except Exception as exc:  # noqa: BLE001
             rig_status = {"state": "error", "error": str(exc)}
         flt = self._pipeline.filter
+        estimator = None if flt is None else _safe(self._pipeline.status)
         no_tag_s = None if self._last_tag_t is None else round(time.monotonic() - self._last_tag_t, 2)
         warnings = []
         if self.calibration_error:
@@ -330,6 +349,10 @@ class Runtime:
         imu = self._snap.get("imu")
         if imu and min(imu["calib"].values()) < 2:
             warnings.append("IMU not fully calibrated (levels below 2)")
+        if estimator is not None and estimator.get("mode") == "vision_only":
+            warnings.append("no IMU: vision-only (tag poses with a constant-velocity model)" if
+                            estimator.get("imu") == "none" else
+                            "IMU silent: vision-only (tag poses with a constant-velocity model)")
         if no_tag_s is not None and no_tag_s > 5:
             warnings.append(f"no tags seen for {no_tag_s:.0f} s")
         return {
@@ -337,7 +360,7 @@ class Runtime:
             "uptime_s": round(time.time() - self.started_at, 1),
             "source": rig_status,
             "rates": {"imu_hz": self._rate["imu"].hz(), "frames_hz": self._rate["frames"].hz()},
-            "filter": None if flt is None else _safe(flt.status),
+            "filter": estimator,
             "detection": self._pipeline.detector.stats.to_dict(),
             "calibration": {"ok": self.calibration_error is None, "error": self.calibration_error,
                             "saved_at": self.calibration.saved_at},

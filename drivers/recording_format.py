@@ -45,6 +45,7 @@ TOPIC_CALIBRATION = "/calibration"
 TOPIC_TAGMAP = "/tagmap"
 TOPIC_GROUND_TRUTH = "/ground_truth/pose"
 TOPIC_ESTIMATE = "/estimate/pose"
+TOPIC_TAG_POSE = "/estimate/tag_pose"  # the tag-only T_world_cam of each frame with a fix
 
 PROFILE = ""  # no ROS profile: plain MCAP
 LIBRARY = "seapose"
@@ -124,6 +125,7 @@ CHANNELS: dict[str, ChannelSpec] = {
     TOPIC_TAGMAP: ChannelSpec(TOPIC_TAGMAP, "json", "seapose.TagMap", "jsonschema"),
     TOPIC_GROUND_TRUTH: ChannelSpec(TOPIC_GROUND_TRUTH, "protobuf", "foxglove.PoseInFrame", "protobuf"),
     TOPIC_ESTIMATE: ChannelSpec(TOPIC_ESTIMATE, "protobuf", "foxglove.PoseInFrame", "protobuf"),
+    TOPIC_TAG_POSE: ChannelSpec(TOPIC_TAG_POSE, "protobuf", "foxglove.PoseInFrame", "protobuf"),
 }
 
 

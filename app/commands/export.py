@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from dataclasses import replace
 
 log = logging.getLogger(__name__)
 
@@ -14,7 +15,13 @@ HELP = "export a recording: TUM trajectories (evo), a Rerun .rrd, or CSV tables"
 def add_arguments(p) -> None:
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument("--tum", metavar="OUT.tum",
-                   help="/estimate/pose to OUT.tum and /ground_truth/pose to OUT.ground_truth.tum")
+                   help="a track (--track) to OUT.tum and /ground_truth/pose to OUT.ground_truth.tum")
+    p.add_argument("--track", choices=("fused", "tags", "imu"), default="fused",
+                   help="the TUM track: fused (/estimate/pose), tags (/estimate/tag_pose, the tag-only "
+                        "pose) or imu (the IMU alone from the first fix); computed by a replay when "
+                        "the recording lacks it (default: fused)")
+    p.add_argument("--config", default=None,
+                   help="config.toml for the pipeline of a replayed track (default: in the config dir)")
     p.add_argument("--rrd", metavar="OUT.rrd", help="images, detections, poses and IMU series for Rerun")
     p.add_argument("--csv", metavar="DIR", help="imu.csv, detections.csv, estimate.csv, ground_truth.csv")
     p.add_argument("--no-detect", action="store_true", help="do not run the tag detector on the frames")
@@ -38,9 +45,17 @@ def run(args) -> int:
     result: dict = {"file": args.file, "truncated": rec.truncated, "warnings": list(rec.warnings)}
     try:
         if args.tum:
+            from app.commands.serve import pipeline_options
+            from app.config import ConfigError, load_config
             from app.exporters.tum import export_tum
 
-            result["tum"] = export_tum(rec, args.tum)
+            try:
+                options = pipeline_options(load_config(args.config), dead_reckoning=True)
+            except ConfigError as exc:
+                print(f"seapose export: {exc}", file=sys.stderr)
+                return 2
+            options = replace(options, family=None)  # the recording's tag map is its family
+            result["tum"] = export_tum(rec, args.tum, args.track, options)
         if args.csv:
             from app.exporters.csv import export_csv
 

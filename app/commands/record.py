@@ -111,6 +111,10 @@ def run(args) -> int:
                 rec.write_frame(event, encoded)
                 if event.T_world_cam_true is not None:
                     rec.write_ground_truth(event.t_ns, event.T_world_cam_true)
+                if result.tag_pose is not None:
+                    rec.write_tag_pose(event.t_ns, result.tag_pose.T_world_cam)
+                if result.mode == "vision_only" and result.fused_T_world_cam is not None:
+                    rec.write_estimate(event.t_ns, result.fused_T_world_cam)  # no IMU to publish at
                 if tum is not None and result.fused_T_world_cam is not None:
                     tum.write(tum_line(result.t_ns, result.fused_T_world_cam) + "\n")
             else:

@@ -32,22 +32,56 @@ def write_poses(recording: Recording, topic: str, out: str | Path) -> int:
     return len(rows)
 
 
-def export_tum(recording: Recording, out: str | Path) -> dict:
-    """``out`` gets ``/estimate/pose``; ``<stem>.ground_truth.tum`` next to it gets ``/ground_truth/pose``.
+TRACKS = ("fused", "tags", "imu")
+_TRACK_TOPICS = {"fused": rf.TOPIC_ESTIMATE, "tags": rf.TOPIC_TAG_POSE}
+
+
+def replayed_track(recording: Recording, track: str, options=None) -> list[tuple[int, Pose]]:
+    """(t_ns, ``T_world_cam``) of ``track`` computed by running the pipeline over ``recording``: the
+    causal fused pose at each frame, the tag-only pose of each frame with a fix, or the IMU alone
+    dead-reckoned from the first fix (``imu``)."""
+    from app.pipeline import PipelineOptions, run_headless
+    from drivers.replay import ReplayRig
+
+    rig = ReplayRig(recording.path)
+    try:
+        res = run_headless(rig, options=options or PipelineOptions(dead_reckoning=True))
+    finally:
+        rig.close()
+        rig.recording.close()
+    pick = {"fused": lambda f: f.fused_T_world_cam, "imu": lambda f: f.imu_only_T_world_cam,
+            "tags": lambda f: None if f.tag_pose is None else f.tag_pose.T_world_cam}[track]
+    return [(f.t_ns, pick(f)) for f in res.frames if pick(f) is not None]
+
+
+def export_tum(recording: Recording, out: str | Path, track: str = "fused", options=None) -> dict:
+    """``out`` gets the ``track`` (``fused``: ``/estimate/pose``, ``tags``: ``/estimate/tag_pose``, as
+    recorded live; computed by a replay of the recording when it has no such channel, and always for
+    ``imu``, the IMU dead-reckoned alone from the first fix); ``<stem>.ground_truth.tum`` next to it
+    gets ``/ground_truth/pose``.
 
     Returns
     -------
     dict
-        ``{"estimate": {"path", "poses"} or None, "ground_truth": ... or None}``; a topic
-        missing from the recording is None (and its file is not written).
+        ``{"estimate": {"path", "poses", "track", "source"} or None, "ground_truth": ... or None}``;
+        ground truth missing from the recording is None (and its file is not written).
     """
+    if track not in TRACKS:
+        raise ValueError(f"track must be one of {', '.join(TRACKS)}, got {track!r}")
     out = Path(out)
     result: dict = {"estimate": None, "ground_truth": None}
-    if recording.count(rf.TOPIC_ESTIMATE):
-        result["estimate"] = {"path": str(out), "poses": write_poses(recording, rf.TOPIC_ESTIMATE, out)}
+    topic = _TRACK_TOPICS.get(track)
+    if topic is not None and recording.count(topic):
+        result["estimate"] = {"path": str(out), "poses": write_poses(recording, topic, out), "track": track,
+                              "source": topic}
     else:
-        log.warning("%s has no %s (a simulated or offline recording): run `seapose replay --out-tum` for "
-                    "the fused estimate", recording.path.name, rf.TOPIC_ESTIMATE)
+        log.info("%s: the %s track is not recorded; replaying the recording to compute it",
+                 recording.path.name, track)
+        rows = replayed_track(recording, track, options)
+        with open(out, "w", encoding="ascii") as fh:
+            for t_ns, pose in rows:
+                fh.write(tum_line(t_ns, pose) + "\n")
+        result["estimate"] = {"path": str(out), "poses": len(rows), "track": track, "source": "replay"}
     if recording.count(rf.TOPIC_GROUND_TRUTH):
         gt = out.with_name(out.stem + ".ground_truth.tum")
         result["ground_truth"] = {"path": str(gt),

@@ -26,6 +26,7 @@ def full(tmp_path_factory):
         if isinstance(e, Frame):
             rec.write_frame(e)
             rec.write_ground_truth(e.t_ns, e.T_world_cam_true)
+            rec.write_tag_pose(e.t_ns, e.T_world_cam_true)
         else:
             rec.write_imu(e)
             rec.write_estimate(e.t_ns, Pose.identity())
