@@ -80,6 +80,9 @@ def run(args) -> int:
         rig, _, _ = open_configured_source(cfg, args.source, seed=args.seed,
                                            realtime=args.realtime or kind == "live",
                                            duration_s=args.duration if kind == "sim" else None)
+    except ConfigError as exc:  # e.g. [tags] family against the source's tag map
+        print(f"seapose record: {exc}", file=sys.stderr)
+        return 2
     except (SourceError, DriverError, OSError, KeyError, ValueError) as exc:
         print(f"seapose record: cannot open source {args.source!r}: {exc}", file=sys.stderr)
         return 1

@@ -127,7 +127,7 @@ def open_configured_source(cfg, source: str, **overrides):
         rig.close()
         from app.config import ConfigError
 
-        raise ConfigError(problem)
+        raise ConfigError("tags.family", problem)
     return rig, cal_store, res
 
 

@@ -44,9 +44,14 @@ def test_reference_set_upstream_settings():
 
 def test_detect_cli_json(capsys):
     images = sorted(str(p) for p in REF.glob("*.jpg"))
-    assert main(["detect", *images, "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # upstream's settings, as its conformance test runs them
+    assert main(["detect", *images, "--json", "--decimate", "1", "--refine-edges", "off", "--min-margin", "0",
+                 "--min-border", "0"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["settings"]["decimate"] == 1.0 and out["settings_from"]["decimate"] == "command line"
+    doc = out["images"]
     assert [r["image"] for r in doc] == images
+    assert sum(len(r["detections"]) for r in doc) >= 46
     first = doc[0]["detections"][0]
     assert set(first) == {"id", "corners_px", "center_px", "hamming", "decision_margin"}
     assert len(first["corners_px"]) == 4
