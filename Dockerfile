@@ -27,6 +27,7 @@ COPY app ./app
 COPY drivers ./drivers
 COPY fusion ./fusion
 COPY calibration_store ./calibration_store
+COPY core ./core
 COPY static ./static
 RUN pip install -e .
 
