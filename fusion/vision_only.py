@@ -11,8 +11,9 @@ Between frames the motion is a constant velocity and angular rate driven by whit
 acceleration and angular acceleration noise (the "nearly constant velocity" model), so the
 covariance grows honestly while no tag is seen: the position 1-sigma grows as
 ``sqrt(q t^3 / 3)`` on top of the velocity's uncertainty. Each frame's tag-only pose (with its
-Gauss-Newton covariance, scaled to the configured pixel noise) is one 6-dof measurement,
-gated by its NIS.
+Gauss-Newton covariance, scaled to the configured pixel noise, or to the noise its own residual
+shows when that is larger: real footage is rarely as clean as the simulator's) is one 6-dof
+measurement, gated by its NIS.
 
 References
 ----------
@@ -213,7 +214,7 @@ class VisionOnlyEstimator:
         o = self.options
         self._qa = o.accel_noise**2
         self._qw = o.angular_accel_noise**2
-        self._r_scale = (o.pixel_sigma_px / o.tag_pose_sigma_px) ** 2
+        self._r_scale = (o.pixel_sigma_px / o.tag_pose_sigma_px) ** 2  # at least this
         self._gate = math.sqrt(float(chi2.ppf(o.gate_probability, 6)))
         self._t: int | None = None
         self._p = np.zeros(3)
@@ -257,7 +258,7 @@ class VisionOnlyEstimator:
         self._t, self._p, self._R = int(t_ns), T.t.copy(), T.R.copy()
         self._v, self._w = np.zeros(3), np.zeros(3)
         P = np.zeros((DIM, DIM))
-        cov = tag_pose.cov_cam * self._r_scale  # [dtheta, dp]
+        cov = self._measurement_cov(tag_pose)  # [dtheta, dp]
         P[TH_SL, TH_SL] = cov[:3, :3]
         P[P_SL, P_SL] = cov[3:, 3:]
         P[P_SL, TH_SL] = cov[3:, :3]
@@ -276,6 +277,15 @@ class VisionOnlyEstimator:
             log.info("vision-only estimator started from a %d-tag pose", tag_pose.n_tags)
         return VisionUpdate(int(t_ns), True, "reinitialized" if why else "initialized", tag_pose.n_tags,
                             reinitialized=why is not None, estimate=self._estimate(self._t))
+
+    def _measurement_cov(self, tag_pose) -> np.ndarray:
+        """``cov_cam`` scaled to the pixel noise: the configured one, or the a-posteriori one of the
+        pose's own residual when larger, ``sum r^2 / (2 n - 6)`` over its n corners (its RMS is
+        ``sqrt(sum r^2 / n)``), so a blurred frame does not make the estimator overconfident."""
+        n = 4 * max(tag_pose.n_tags, 1)
+        sigma_fit = tag_pose.reproj_rms_px * math.sqrt(n / (2.0 * n - 6.0))
+        scale = max(self._r_scale, (sigma_fit / self.options.tag_pose_sigma_px) ** 2)
+        return tag_pose.cov_cam * scale
 
     # ------------------------------------------------------------------ frames
     def add_frame(self, t_ns: int, tag_pose) -> VisionUpdate:
@@ -310,7 +320,7 @@ class VisionOnlyEstimator:
         H = np.zeros((6, DIM))
         H[:3, TH_SL] = np.eye(3)
         H[3:, P_SL] = np.eye(3)
-        Rm = tag_pose.cov_cam * self._r_scale
+        Rm = self._measurement_cov(tag_pose)
         S = H @ self._P @ H.T + Rm
         try:
             S_inv_y = np.linalg.solve(S, y)

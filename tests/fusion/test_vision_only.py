@@ -3,6 +3,7 @@ covariance is honest (NEES near its dimension, growth while no tag is seen)."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -99,3 +100,19 @@ def test_starts_only_from_an_unambiguous_pose_and_refuses_old_frames():
     assert est.add_frame(0, m).reason == "too_old"
     with pytest.raises(ValueError, match="accel_noise"):
         VisionOnlyOptions(accel_noise=0.0)
+
+
+def test_a_pose_with_a_large_residual_counts_for_less():
+    rng = np.random.default_rng(7)
+    est = VisionOnlyEstimator(options=_options())
+    for k in range(60):
+        est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
+    T = _truth(60 * DT_NS * 1e-9)
+    off = Pose(T.R, T.t + np.array([20 * SIG_P, 0, 0]))  # 20 sigma off for its nominal covariance
+    cov = np.diag([SIG_TH**2] * 3 + [SIG_P**2] * 3)
+    sharp, blurred = copy.deepcopy(est), copy.deepcopy(est)
+    up = sharp.add_frame(60 * DT_NS, TagPoseResult(off, (0, 1), 0.3, cov))
+    assert up.reason == "gate", (up.mahalanobis, up.gate)
+    # its corners miss by 6 px RMS: the residual says the noise is ~5x the nominal 1 px
+    up = blurred.add_frame(60 * DT_NS, TagPoseResult(off, (0, 1), 6.0, cov))
+    assert up.accepted
