@@ -12,6 +12,10 @@ the others' numbers:
   baud (burst read, with 2 % injected 0x07, and the per-vector baseline);
 - ``replay``: a simulated tank recording replayed headless, speed-up over real time on
   every CPU and on one (pinned, where the OS allows), and the EKF's accuracy;
+- ``import``: ``seapose import`` of a simulated 640x480 30 fps video (mp4) and of a folder of its
+  frames as JPEG stills, speed-up over real time;
+- ``vision``: a camera-only tank run (no IMU): the vision-only estimator's and the tag-only pose's
+  position error against the simulator (median, 90th percentile) and their frame-to-frame jitter;
 - ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s.
 """
 
@@ -27,8 +31,8 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-HELP = "measure render, detection, EKF, UART and replay speed (and accuracy) on this machine"
-PARTS = ("render", "detect", "ekf", "uart", "replay")
+HELP = "measure render, detection, EKF, UART, replay and import speed (and accuracy) on this machine"
+PARTS = ("render", "detect", "ekf", "uart", "replay", "import", "vision")
 
 
 def add_arguments(p) -> None:
@@ -170,6 +174,66 @@ def _on_one_cpu(fn):
         os.sched_setaffinity(0, before)
 
 
+def bench_import(quick: bool, seed: int) -> dict:
+    import contextlib
+    import io
+    import json as _json
+
+    import cv2
+
+    from app.cli import main
+
+    seconds = 5.0 if quick else 20.0
+    rig, frames, _ = _frames("tank", seconds, seed)
+    out: dict = {"footage_s": seconds, "image_size": [640, 480], "fps": 30.0}
+    with tempfile.TemporaryDirectory(prefix="seapose-bench-") as tmp:
+        d = Path(tmp)
+        video = cv2.VideoWriter(str(d / "dive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
+        (d / "stills").mkdir()
+        for i, f in enumerate(frames):
+            video.write(cv2.cvtColor(f.image, cv2.COLOR_GRAY2BGR))
+            cv2.imwrite(str(d / "stills" / f"cam_{1_765_000_000_000 + round(i * 1000 / 30)}.jpg"), f.image)
+        video.release()
+        (d / "cal.json").write_text(_json.dumps(rig.calibration.to_dict()))
+        (d / "tagmap.json").write_text(_json.dumps(rig.tagmap.to_dict()))
+        for kind, src in (("video", d / "dive.mp4"), ("images", d / "stills")):
+            buf = io.StringIO()
+            t0 = time.perf_counter()
+            with contextlib.redirect_stdout(buf):
+                code = main(["import", kind, str(src), "--calibration", str(d / "cal.json"), "--tagmap",
+                             str(d / "tagmap.json"), "--out", str(d / f"{kind}.mcap")])
+            wall = time.perf_counter() - t0
+            if code != 0:
+                raise RuntimeError(f"seapose import {kind} exited {code}")
+            s = _json.loads(buf.getvalue().strip().splitlines()[-1])
+            out[kind] = {"frames": s["frames"], "wall_s": round(wall, 3),
+                         "speedup": round(s["duration_s"] / wall, 2) if wall > 0 else None}
+    return out
+
+
+def bench_vision(quick: bool, seed: int) -> dict:
+    from app.pipeline import run_headless
+    from drivers.sim.rig import SimRig
+
+    seconds = 10.0 if quick else 60.0
+    rig = SimRig("tank", seed=seed, duration_s=seconds, realtime=False, imu=False)
+    res = run_headless(rig)
+    both = [f for f in res.frames if f.tag_pose is not None and f.fused_T_world_cam is not None]
+    truth = np.array([f.truth.t for f in both])
+    tracks = {"tag_only": np.array([f.tag_pose.T_world_cam.t for f in both]),
+              "vision_only": np.array([f.fused_T_world_cam.t for f in both])}
+    out: dict = {"run_s": seconds, "frames": res.summary["frames"],
+                 "frames_with_estimate": res.summary["frames_with_estimate"], "frames_compared": len(both)}
+    for name, track in tracks.items():
+        err = np.linalg.norm(track - truth, axis=1)
+        jitter = np.sqrt(np.mean(np.sum(np.diff(track - truth, 2, axis=0) ** 2, axis=1)))
+        out[name] = {"median_mm": round(1e3 * float(np.median(err)), 3),
+                     "p90_mm": round(1e3 * float(np.percentile(err, 90)), 3),
+                     "jitter_mm": round(1e3 * float(jitter), 3)}
+    out["note"] = "frames with a tag pose; jitter: RMS second difference of the error track"
+    return out
+
+
 def bench_load(quick: bool, seed: int) -> dict:
     from app.loadtest import run_benchmark
 
@@ -185,7 +249,7 @@ def run(args) -> int:
         print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, 'load']}"}))
         return 2
     funcs = {"render": bench_render, "detect": bench_detect, "ekf": bench_ekf, "uart": bench_uart,
-             "load": bench_load}
+             "import": bench_import, "vision": bench_vision, "load": bench_load}
     out: dict = {"machine": _machine()}
     failed = False
     for part in parts:
