@@ -70,6 +70,14 @@ class ImuNoiseParams:
     quantize : bool
         Round outputs to the chip's LSBs (accel 0.01 m/s^2, gyro 1/16 deg/s, mag 1/16 uT,
         quaternion 2^-14, temperature 1 deg C).
+    accel_scale_sigma, gyro_scale_sigma : float
+        1-sigma of each axis's scale-factor error (fraction): the reading is ``(I + M) truth``.
+    cross_axis_sigma : float
+        1-sigma of each off-diagonal term of ``M`` (cross-axis sensitivity and the triads'
+        misalignment with the imu frame), accel and gyro alike.
+
+    The defaults are the errors the EKF models (white noise, constant bias, bias random walk);
+    ``datasheet()`` adds what a real BNO055 also has and the EKF does not model.
     """
 
     accel_noise_density: float = 150e-6 * 9.80665
@@ -83,11 +91,27 @@ class ImuNoiseParams:
     heading_error0_deg: float = 8.0
     heading_tau_s: float = 2.0
     quantize: bool = True
+    accel_scale_sigma: float = 0.0
+    gyro_scale_sigma: float = 0.0
+    cross_axis_sigma: float = 0.0
 
     @staticmethod
     def zero() -> ImuNoiseParams:
         """No noise, no biases, no quantization: the exact kinematics (for tests)."""
         return ImuNoiseParams(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, False)
+
+    @staticmethod
+    def datasheet() -> ImuNoiseParams:
+        """A BNO055 as its datasheet (BST-BNO055-DS000 sec. 1.2) allows, not as the EKF models it:
+        noise densities 1.5x typical (units vary), biases left by an incomplete calibration
+        (0.08 m/s^2 is the datasheet's +-80 mg zero-g offset over two; 0.3 deg/s of +-1 deg/s),
+        bias drift 5x the EKF's random walk (the +-1 mg/K and +-0.015 deg/s/K temperature drifts
+        over a warming housing), 1 % scale-factor errors and 1 % cross-axis terms (the
+        datasheet's sensitivity tolerance and cross-axis sensitivity are of that order)."""
+        return ImuNoiseParams(
+            accel_noise_density=1.5 * 150e-6 * 9.80665, gyro_noise_density=float(np.deg2rad(1.5 * 0.014)),
+            accel_bias_sigma=0.08, gyro_bias_sigma=float(np.deg2rad(0.3)), accel_bias_walk=1e-3,
+            gyro_bias_walk=1e-4, accel_scale_sigma=0.01, gyro_scale_sigma=0.01, cross_axis_sigma=0.01)
 
 
 @dataclass(frozen=True)
@@ -194,11 +218,23 @@ class ImuModel:
         self.accel_bias0 = rng.normal(0.0, n.accel_bias_sigma, 3) if n.accel_bias_sigma > 0 else np.zeros(3)
         self.gyro_bias0 = rng.normal(0.0, n.gyro_bias_sigma, 3) if n.gyro_bias_sigma > 0 else np.zeros(3)
         self.heading_error0 = np.deg2rad(n.heading_error0_deg) * rng.choice([-1.0, 1.0])
+        # Scale and cross-axis errors (drawn after the others, so a seed's biases stay the same).
+        self.M_accel = self._sensitivity(rng, n.accel_scale_sigma, n.cross_axis_sigma)
+        self.M_gyro = self._sensitivity(rng, n.gyro_scale_sigma, n.cross_axis_sigma)
         self.temp0_c = 22.0 + rng.uniform(0.0, 3.0)
         self._walk_blocks: list[np.ndarray] = []  # each (_WALK_BLOCK + 1, 6): accel xyz, gyro xyz
         self._walk_lock = threading.Lock()
         log.debug("ImuModel seed=%d accel bias %s m/s^2, gyro bias %s rad/s", self.seed,
                   np.round(self.accel_bias0, 4), np.round(self.gyro_bias0, 5))
+
+    @staticmethod
+    def _sensitivity(rng: np.random.Generator, scale_sigma: float, cross_sigma: float) -> np.ndarray | None:
+        """``I + M`` of one triad, or None when it is exact."""
+        if scale_sigma <= 0 and cross_sigma <= 0:
+            return None
+        M = rng.normal(0.0, cross_sigma, (3, 3)) if cross_sigma > 0 else np.zeros((3, 3))
+        M[np.diag_indices(3)] = rng.normal(0.0, scale_sigma, 3) if scale_sigma > 0 else 0.0
+        return np.eye(3) + M
 
     # -- truth ---------------------------------------------------------------------------------
 
@@ -268,8 +304,13 @@ class ImuModel:
         ba, bg = self.biases(t)
         sq = np.sqrt(self.rate_hz)
         e = rng.standard_normal((3, 3))  # accel, gyro, mag white noise
-        accel = tr.specific_force_imu + ba + e[0] * n.accel_noise_density * sq
-        gyro = tr.omega_imu + bg + e[1] * n.gyro_noise_density * sq
+        f_true, w_true = tr.specific_force_imu, tr.omega_imu
+        if self.M_accel is not None:
+            f_true = self.M_accel @ f_true
+        if self.M_gyro is not None:
+            w_true = self.M_gyro @ w_true
+        accel = f_true + ba + e[0] * n.accel_noise_density * sq
+        gyro = w_true + bg + e[1] * n.gyro_noise_density * sq
         m_world = self.R_world_E @ self.mag_field_E_uT
         mag = tr.R_world_imu.T @ m_world + e[2] * n.mag_noise_sigma
         R_E_imu = self.R_E_imu_fused(t, tr.R_world_imu, rng)

@@ -101,7 +101,8 @@ class SimRig:
         self.water = self.scenario.water if water_on else None
         self.t0_ns = T0_NS
         self.imu = ImuModel(self.scenario.trajectory, self.calibration.extrinsics, seed=self.seed,
-                            rate_hz=self.imu_hz, t0_ns=self.t0_ns, noise=imu_noise)
+                            rate_hz=self.imu_hz, t0_ns=self.t0_ns,
+                            noise=imu_noise if imu_noise is not None else self.scenario.imu_noise)
         self._stop = threading.Event()
         self._state = "idle"
         self._frames = 0

@@ -5,6 +5,12 @@
   (3-6 s each with no tag in view); one loop is the default duration and the
   trajectory repeats exactly after it.
 - ``tank_murky``: ``tank`` with water effects on.
+- ``turbid``: turbid coastal water (``drivers.sim.water.TURBID``: red/green/blue attenuated by
+  1.1/0.5/0.7 per metre, strong backscatter, noise 6/255, a short exposure) over a sparse floor
+  field of 14 faded tags (print contrast 40-85 %) seen from 1.7-2.5 m: far tags barely
+  readable, long spells with one tag in view, and the same two 3-6 s excursions as ``tank``.
+- ``turbid_wall``: a wall inspection in the same water, 1.4-2.6 m from a wall of six faded
+  tags, sweeping sideways so that one tag at the field's edge is often all there is.
 - ``bench``: four tags on a wall (wall vertical, world z up) and a hand-held camera
   0.7-1.3 m in front of it, wobbling.
 - ``extrinsics``: a 5 x 4 tag wall and a camera rotated about all three axes (+-25-30 deg)
@@ -23,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from drivers.sim.imu_model import ImuNoiseParams
 from drivers.sim.render import TexturedPlane
 from drivers.sim.trajectory import (
     R_BODY_CAM_DOWN,
@@ -34,14 +41,14 @@ from drivers.sim.trajectory import (
     Trajectory,
     smooth_closed_path,
 )
-from drivers.sim.water import MURKY, WaterOptions
-from drivers.sim.world import tag_planes, textured_rect
+from drivers.sim.water import MURKY, TURBID, WaterOptions
+from drivers.sim.world import BLACK, WHITE, tag_planes, textured_rect
 from fusion.geometry import Pose, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 
 TAG_SIZE_M = 0.124
-SCENARIOS = ("tank", "tank_murky", "bench", "extrinsics")
+SCENARIOS = ("tank", "tank_murky", "turbid", "turbid_wall", "bench", "extrinsics")
 
 # World rotation of a tag on a wall at y = 0 facing -y (towards a viewer at y < 0):
 # tag x = world x, tag y = world z (up), tag z = world -y.
@@ -72,6 +79,11 @@ class Scenario:
         Grey level of open water (rays that hit nothing).
     loop_period_s : float or None
         The trajectory repeats with this period.
+    tag_contrast : tuple of float or None
+        Print contrast ``(white - black) / white`` of each tag, in map order (faded or fouled
+        tags); None: the sharp print of ``drivers.sim.world``.
+    imu_noise : ImuNoiseParams or None
+        The simulated BNO055's errors (None: ``ImuNoiseParams()``, the errors the EKF models).
     """
 
     name: str
@@ -84,14 +96,26 @@ class Scenario:
     water_on: bool = False
     background: int = 90
     loop_period_s: float | None = None
+    tag_contrast: tuple[float, ...] | None = None
+    imu_noise: ImuNoiseParams | None = None
 
     def planes(self) -> list[TexturedPlane]:
         """Everything to draw, in drawing order (cached: the planes keep their texture pyramids)."""
         cached = self.__dict__.get("_planes")
         if cached is None:
-            cached = list(self.backdrop) + tag_planes(self.tagmap)
+            tags = tag_planes(self.tagmap)
+            if self.tag_contrast is not None:
+                tags = [_faded(p, c) for p, c in zip(tags, self.tag_contrast, strict=True)]
+            cached = list(self.backdrop) + tags
             object.__setattr__(self, "_planes", cached)
         return cached
+
+
+def _faded(plane: TexturedPlane, contrast: float) -> TexturedPlane:
+    """``plane`` (a printed tag) with its black raised so that ``(white - black) / white = contrast``."""
+    k = WHITE * contrast / (WHITE - BLACK)
+    tex = (WHITE - (WHITE - plane.texture.astype(np.float32)) * k).round().astype(np.uint8)
+    return TexturedPlane(tex, plane.T_world_plane, plane.width_m, plane.height_m)
 
 
 def _wobble(rng: np.random.Generator, offset, amps_deg: np.ndarray, freqs_hz: np.ndarray) -> SineSum:
@@ -109,7 +133,10 @@ def _tank_tagmap() -> TagMap:
     return TagMap(tags=tuple(tags))
 
 
-def _tank(seed: int, water_on: bool) -> Scenario:
+def _tank(seed: int, water_on: bool, *, altitude_m: float = 1.5, altitude_amp_m: float = 0.22,
+          name: str | None = None, tagmap: TagMap | None = None, water: WaterOptions | None = None,
+          tag_contrast: tuple[float, ...] | None = None, imu_noise: ImuNoiseParams | None = None
+          ) -> Scenario:
     rng = np.random.default_rng(seed)
     dy = rng.uniform(-0.02, 0.02, size=4)
     rows = np.array([0.0, 0.68, 1.34, 2.0]) + dy
@@ -131,8 +158,8 @@ def _tank(seed: int, water_on: bool) -> Scenario:
     # The large, slow parts (altitude, yaw) have fixed phases so that the off-field windows keep
     # their length for every seed; the seed changes the faster wobble.
     altitude = SineSum(
-        np.array([0.0, 0.0, 1.5]),
-        np.array([[0.0, 0.0, 0.22], [0.0, 0.0, rng.uniform(0.04, 0.06)]]),
+        np.array([0.0, 0.0, altitude_m]),
+        np.array([[0.0, 0.0, altitude_amp_m], [0.0, 0.0, rng.uniform(0.04, 0.06)]]),
         np.array([3 * f0, 11 * f0]),
         np.array([[0.0, 0.0, 0.3], [0.0, 0.0, rng.uniform(0, 2 * np.pi)]]),
     )
@@ -144,11 +171,50 @@ def _tank(seed: int, water_on: bool) -> Scenario:
     attitude = SumPath((slow_yaw, _wobble(rng, [0.0, 0.0, rng.uniform(-0.03, 0.03)], amps, freqs)))
     traj = BodyTrajectory(position, attitude, R_BODY_CAM_DOWN, period_s=period)
     floor = _tank_floor()
+    if water is None:
+        water = MURKY if water_on else WaterOptions()
     return Scenario(
-        name="tank_murky" if water_on else "tank", tagmap=_tank_tagmap(), trajectory=traj,
-        duration_s=period, backdrop=(floor,), water=MURKY if water_on else WaterOptions(),
-        water_on=water_on, background=90, loop_period_s=period,
+        name=name or ("tank_murky" if water_on else "tank"), tagmap=tagmap or _tank_tagmap(),
+        trajectory=traj, duration_s=period, backdrop=(floor,), water=water,
+        water_on=water_on, background=90, loop_period_s=period, tag_contrast=tag_contrast,
+        imu_noise=imu_noise,
     )
+
+
+# The sparse turbid field: 14 of the tank's 35 grid places (fixed), so that from 2 m up one to
+# three tags are in view and often only one, at the image's edge.
+_TURBID_FLOOR_IDS = (0, 3, 6, 8, 12, 15, 17, 20, 22, 26, 28, 30, 32, 34)
+
+
+def _contrasts(n: int, seed: int, lo: float = 0.40, hi: float = 0.85) -> tuple[float, ...]:
+    """Fixed per-tag print contrasts between ``lo`` and ``hi`` (the map's, not the run's)."""
+    return tuple(float(c) for c in np.random.default_rng(seed).uniform(lo, hi, size=n))
+
+
+def _turbid(seed: int) -> Scenario:
+    full = _tank_tagmap()
+    tagmap = TagMap(tags=tuple(t for t in full.tags if t.id in _TURBID_FLOOR_IDS))
+    return _tank(seed, True, altitude_m=2.1, altitude_amp_m=0.35, name="turbid", tagmap=tagmap,
+                 water=TURBID, tag_contrast=_contrasts(len(tagmap.tags), 20261216),
+                 imu_noise=ImuNoiseParams.datasheet())
+
+
+def _turbid_wall(seed: int) -> Scenario:
+    rng = np.random.default_rng(seed)
+    tagmap = _wall_tagmap(3, 2, 0.9)
+    # Sideways sweeps along the wall, 1.4-2.6 m off it, past its ends (only an edge tag, or none).
+    pos = SineSum(
+        np.array([0.0, -2.0, 0.0]),
+        np.array([[1.6, 0.0, 0.0], [0.0, 0.6, 0.0], [0.0, 0.0, 0.25], [0.02, 0.02, 0.02]]),
+        np.array([0.035, 0.05, 0.09, 0.9]),
+        rng.uniform(0, 2 * np.pi, size=(4, 3)),
+    )
+    amps = np.array([[4.0, 0.0, 0.0], [0.0, 6.0, 0.0], [0.0, 0.0, 12.0], [0.5, 0.5, 0.5]])
+    attitude = _wobble(rng, [0.0, 0.0, np.pi / 2], amps, np.array([0.11, 0.07, 0.05, 1.3]))
+    traj = BodyTrajectory(pos, attitude, R_BODY_CAM_FORWARD)
+    return Scenario(name="turbid_wall", tagmap=tagmap, trajectory=traj, duration_s=60.0,
+                    backdrop=(_wall(5.0, 2.4),), water=TURBID, water_on=True, background=70,
+                    tag_contrast=_contrasts(len(tagmap.tags), 20261217), imu_noise=ImuNoiseParams.datasheet())
 
 
 @lru_cache(maxsize=1)
@@ -220,6 +286,10 @@ def get_scenario(name: str, seed: int = 0) -> Scenario:
         return _tank(seed, water_on=False)
     if name == "tank_murky":
         return _tank(seed, water_on=True)
+    if name == "turbid":
+        return _turbid(seed)
+    if name == "turbid_wall":
+        return _turbid_wall(seed)
     if name == "bench":
         return _bench(seed)
     if name == "extrinsics":
