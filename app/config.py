@@ -154,6 +154,21 @@ class TagsConfig:
                                derived=f"<paths.config_dir>/{TAGMAP_FILE}")
     tracking: bool = setting(True, "search only around the tags the filter predicts, the whole frame "
                              "now and then (off: every frame whole, so unmapped tags show in each)")
+    decimate: float = setting(2.0, "quad search of whole frames on an image this much smaller "
+                              "(1: full resolution; regions around predicted tags are searched at "
+                              "region_decimate)", lo=1.0, hi=8.0)
+    region_decimate: float = setting(1.0, "quad search of the regions around predicted tags "
+                                     "(1: full resolution, for far tags)", lo=1.0, hi=8.0)
+    blur: float = setting(0.8, "Gaussian blur of the segmented image, px (0.8 for noisy "
+                          "underwater frames; 0: none)", lo=0.0, hi=5.0)
+    refine_edges: bool = setting(True, "snap quad edges to image gradients (decimated searches)")
+    max_hamming: int = setting(1, "most corrected bits of a decode", lo=0, hi=3)
+    min_margin: float = setting(5.0, "drop decodes below this decision margin (it falls with "
+                                "contrast: most true underwater decodes score below 20)", lo=0.0, hi=200.0)
+    min_border: float = setting(4.0, "drop tags with a corner this close to the image border, px",
+                                lo=0.0, hi=100.0)
+    enhance: bool = setting(True, "search a predicted tag's region again, contrast-stretched, "
+                            "when it is missing")
 
 
 @dataclass(frozen=True)

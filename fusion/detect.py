@@ -61,8 +61,37 @@ class Detection:
 class DetectorOptions:
     """AprilTag 3 detector settings (the library's names and defaults where sensible).
 
-    ``quad_decimate`` 1.0 keeps full-resolution corner accuracy at 640x480;
-    ``refine_edges`` helps on the blurred underwater frames.
+    The decision margin is no test of a true decode underwater: it falls with contrast, and on
+    the simulated turbid runs (``seapose bench --only detect_water``) most true detections
+    score below 20 while no false one was seen at any margin with ``max_hamming`` 1. What
+    separates true from false decodes is kept instead: few corrected bits (``max_hamming``), a
+    quad that is a plausible tag image (``quad_ok``), and, downstream, the filter's prediction
+    (``fusion.tag_tracking``) and its per-tag gate. ``min_decision_margin`` stays as a low floor
+    against the library's near-blank decodes.
+
+    Attributes
+    ----------
+    family : str
+        AprilTag 3 family.
+    threads : int
+        Library threads.
+    quad_decimate : float
+        Quad search on an image this much smaller (1.0: full resolution). Decoding is always at
+        full resolution.
+    quad_sigma : float
+        Gaussian blur of the segmented image, px: 0.8 halves the cost on noisy underwater frames
+        and finds more tags there (sensor noise breaks the edges the quads are built from).
+    refine_edges : bool
+        Snap quad edges to the image gradients (the library ignores it at ``quad_decimate`` 1).
+    max_hamming : int
+        Most corrected bits.
+    min_decision_margin : float
+        Decodes below this are dropped.
+    min_border_px : float
+        A tag cut by the image border gets corners fitted to the border, off by pixels
+        (measured up to 3.5 px on the simulated rig): drop tags with a corner this close.
+    min_side_px : float
+        Shortest side of a plausible tag image, px (below ~2 px a cell, no decode is reliable).
     """
 
     family: str = "tag36h11"
@@ -71,14 +100,33 @@ class DetectorOptions:
     quad_sigma: float = 0.0
     refine_edges: bool = True
     max_hamming: int = 1
-    min_decision_margin: float = 20.0
-    # A tag cut by the image border gets corners fitted to the border, off by pixels
-    # (measured up to 3.5 px on the simulated rig): drop tags with a corner this close.
+    min_decision_margin: float = 5.0
     min_border_px: float = 4.0
+    min_side_px: float = 8.0
+
+    def __post_init__(self) -> None:
+        if not (self.quad_decimate >= 1.0 and self.quad_sigma >= 0.0 and self.min_decision_margin >= 0.0
+                and self.min_border_px >= 0.0 and self.min_side_px >= 0.0 and self.threads >= 1):
+            raise ValueError("DetectorOptions: quad_decimate >= 1, threads >= 1, quad_sigma, "
+                             "min_decision_margin, min_border_px and min_side_px >= 0")
+        if not 0 <= self.max_hamming <= 3:
+            raise ValueError(f"DetectorOptions.max_hamming must be 0..3, got {self.max_hamming}")
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def quad_ok(corners: np.ndarray, min_side_px: float) -> bool:
+    """Whether four image corners (TL, TR, BR, BL) can be a tag seen by a camera: a convex quad
+    in that winding (clockwise on screen, y down) with no side shorter than ``min_side_px``.
+    A noise blob decoded by chance rarely is."""
+    e = np.roll(corners, -1, axis=0) - corners  # edges TL->TR, TR->BR, BR->BL, BL->TL
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    return bool(np.all(cross > 0) and np.min(np.hypot(e[:, 0], e[:, 1])) >= min_side_px)
 
 
 class TagDetector:
-    """Finds tag36h11 tags in greyscale images."""
+    """Finds AprilTag tags of one family in greyscale images."""
 
     def __init__(self, options: DetectorOptions | None = None):
         self.options = options or DetectorOptions()
@@ -109,6 +157,8 @@ class TagDetector:
             if d["margin"] < o.min_decision_margin:
                 continue
             corners = d["lb-rb-rt-lt"][_TO_TL_TR_BR_BL]  # library pixel-corner convention
+            if not quad_ok(corners, o.min_side_px):
+                continue
             if b > 0:
                 (x0, y0), (x1, y1) = corners.min(axis=0).tolist(), corners.max(axis=0).tolist()
                 edge = b + _HALF_PIXEL  # within b px of the first or last pixel centre

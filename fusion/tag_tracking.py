@@ -4,8 +4,11 @@ Most of the AprilTag detector's time goes into segmenting the whole image into c
 quads (at 640x480 on the simulated tank, 3.7 ms a frame at decimate 2, of which a flat grey
 frame costs 0.4 ms). Once the filter knows the camera pose, every mapped tag's image position
 is predicted to a few pixels, so the detector runs on small regions around the predictions
-instead, with the same settings (a region is a crop, not a resample: its corners are the
-whole frame's). The whole frame is searched whenever the prediction cannot be trusted: no
+instead (a region is a crop, not a resample: its corners are the whole frame's), at full
+resolution: a region is small, and a far tag of 25-30 px that decimation loses is found there.
+A predicted tag missing from its region is searched for again in a contrast-stretched copy
+of the region (turbid water leaves a tag a few tens of grey levels of contrast). The whole
+frame is searched whenever the prediction cannot be trusted: no
 estimate yet, an uncertain one, no mapped tag predicted in view (an outage: a tag may come
 back anywhere), and every ``full_every`` frames regardless, so a prediction that is wrong in a
 way the covariance does not show is caught. A predicted tag missing from its region sends the
@@ -16,7 +19,7 @@ same frame to a whole-frame search, unless the last whole-frame search did not f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -40,31 +43,42 @@ class TrackingOptions:
         The prediction is used only while the largest 1-sigma of the camera position is below
         this, m.
     max_sigma_rad : float
-        ... and the largest 1-sigma of its attitude below this, rad (0.5 deg: 5 px at 530 px focal
-        length, a third of the margin).
+        ... and the largest 1-sigma of its attitude below this, rad.
     margin_frac, margin_px : float, int
         A region extends the predicted tag's bounding box by ``margin_px + margin_frac * its
-        larger side`` on every side: 15 px for a 45 px tag, where a tracked prediction is off by
-        about a pixel, and the detector still sees the tag's white surround.
+        larger side`` on every side (15 px for a 45 px tag: the detector must see the tag's white
+        surround), plus ``sigma_margin`` times the prediction's 1-sigma in pixels,
+        ``f (sigma_attitude + sigma_position / depth)``, so that a prediction made while coasting
+        still finds its tag.
+    sigma_margin : float
+        How many sigmas of the prediction a region covers.
     max_area_frac : float
         Regions covering more than this fraction of the frame: search the whole frame instead.
+    region_decimate : float
+        ``quad_decimate`` of the region searches (1.0: full resolution).
+    enhance : bool
+        Search a predicted tag's region again, contrast-stretched (CLAHE), when it is missing.
     """
 
     enabled: bool = True
     full_every: int = 30
-    max_sigma_m: float = 0.05
-    max_sigma_rad: float = math.radians(0.5)
+    max_sigma_m: float = 0.25
+    max_sigma_rad: float = math.radians(3.0)
     margin_frac: float = 0.15
     margin_px: int = 8
+    sigma_margin: float = 3.0
     max_area_frac: float = 0.5
+    region_decimate: float = 1.0
+    enhance: bool = True
 
     def __post_init__(self) -> None:
         if self.full_every < 1:
             raise ValueError(f"TrackingOptions.full_every must be >= 1, got {self.full_every}")
         if not (self.max_sigma_m > 0 and self.max_sigma_rad > 0 and self.margin_frac >= 0
-                and self.margin_px >= 0 and 0 < self.max_area_frac <= 1):
+                and self.sigma_margin >= 0 and self.margin_px >= 0 and 0 < self.max_area_frac <= 1
+                and self.region_decimate >= 1):
             raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad > 0, margins >= 0, "
-                             "0 < max_area_frac <= 1")
+                             "0 < max_area_frac <= 1, region_decimate >= 1")
 
 
 @dataclass
@@ -73,10 +87,13 @@ class TrackingStats:
     full: int = 0  # frames searched whole
     regions: int = 0  # regions searched
     researched: int = 0  # frames searched whole after their regions missed a predicted tag
+    enhanced: int = 0  # regions searched again contrast-stretched
+    recovered: int = 0  # tags found by that second search
 
     def to_dict(self) -> dict:
         return {"frames": self.frames, "full_frames": self.full, "regions": self.regions,
-                "researched_frames": self.researched}
+                "researched_frames": self.researched, "enhanced_regions": self.enhanced,
+                "recovered_tags": self.recovered}
 
 
 class TrackingDetector:
@@ -85,7 +102,8 @@ class TrackingDetector:
     Parameters
     ----------
     options : DetectorOptions
-        Detector settings, the same for regions and whole frames.
+        Detector settings; regions are searched with ``tracking.region_decimate`` instead of
+        ``options.quad_decimate``.
     tagmap, camera : the map and the intrinsics the predictions are made with.
     tracking : TrackingOptions
     """
@@ -98,6 +116,10 @@ class TrackingDetector:
                              f"detector's min_border_px ({options.min_border_px}): a tag that close to "
                              "its region's edge is dropped")
         self.detector = TagDetector(options)
+        same = options.quad_decimate == self.tracking.region_decimate
+        self.region_detector = (self.detector if same else
+                                TagDetector(replace(options, quad_decimate=self.tracking.region_decimate)))
+        self._clahe = cv2.createCLAHE(clipLimit=4.0, tileGridSize=(2, 2))
         self.camera = camera
         self._ids = np.array([t.id for t in tagmap.tags], dtype=int)
         self._corners = (np.concatenate([t.corners_world() for t in tagmap.tags])
@@ -118,15 +140,17 @@ class TrackingDetector:
         t = self.tracking
         predicted = None
         if t.enabled and T_world_cam is not None and sigma_position_m is not None and len(self._ids):
-            predicted = self._predict(gray.shape, T_world_cam)
+            predicted = self._predict(gray.shape, T_world_cam, sigma_position_m, sigma_attitude_rad)
         reliable = (predicted is not None and sigma_position_m < t.max_sigma_m
                     and sigma_attitude_rad < t.max_sigma_rad)
         if reliable and predicted[0] and self._since_full + 1 < t.full_every:
             ids, boxes = predicted
-            found = self._search_regions(gray, boxes)
-            # A tag predicted in view and not found (unless the whole frame did not show it either):
-            # search this frame whole rather than lose it.
-            if not (set(ids) - self._unseen) <= found.keys():
+            found = self._search_regions(gray, ids, boxes)
+            # Nothing found where tags were predicted (unless the whole frame did not show them
+            # either): the prediction may be off, search this frame whole rather than lose it. A
+            # tag missing beside found ones is too faint or too far; the found ones confirm the
+            # prediction, and a whole-frame search would not find the missing one either.
+            if not found.keys() & set(ids) and set(ids) - self._unseen:
                 self.stats.researched += 1
             else:
                 self._since_full += 1
@@ -138,16 +162,24 @@ class TrackingDetector:
         self._unseen = set(predicted[0]) - {d.id for d in dets} if reliable else set()
         return dets
 
-    def _search_regions(self, gray: np.ndarray, boxes) -> dict[int, Detection]:
+    def _search_regions(self, gray: np.ndarray, ids: list[int], boxes) -> dict[int, Detection]:
         found: dict[int, Detection] = {}
         for x0, y0, x1, y1 in boxes:
             self.stats.regions += 1
-            for det in self.detector.detect(gray[y0:y1, x0:x1], offset=(x0, y0)):
-                if det.id not in found or det.decision_margin > found[det.id].decision_margin:
-                    found[det.id] = det
+            _keep_best(found, self.region_detector.detect(gray[y0:y1, x0:x1], offset=(x0, y0)))
+        if self.tracking.enhance:
+            for tag_id, (x0, y0, x1, y1) in zip(ids, boxes, strict=True):
+                if tag_id in found:
+                    continue
+                self.stats.enhanced += 1
+                crop = self._clahe.apply(np.ascontiguousarray(gray[y0:y1, x0:x1]))
+                dets = [d for d in self.region_detector.detect(crop, offset=(x0, y0)) if d.id == tag_id]
+                self.stats.recovered += len(dets)
+                _keep_best(found, dets)
         return found
 
-    def _predict(self, shape, T_world_cam: Pose) -> tuple[list[int], list[tuple[int, int, int, int]]] | None:
+    def _predict(self, shape, T_world_cam: Pose, sigma_position_m: float, sigma_attitude_rad: float
+                 ) -> tuple[list[int], list[tuple[int, int, int, int]]] | None:
         """(ids, boxes): one box (x0, y0, x1, y1) per mapped tag predicted wholly in view, or None
         when the regions would cost more than the whole frame. No id (nothing predicted in view:
         an outage, a tag may come back anywhere) also means a whole-frame search. Boxes may overlap
@@ -161,6 +193,7 @@ class TrackingDetector:
         if not np.any(in_front):
             return [], []
         ids = self._ids[in_front]
+        depth = p_cam[in_front, :, 2].min(axis=1)
         corners = self._corners.reshape(-1, 4, 3)[in_front].reshape(-1, 3)
         rvec = cv2.Rodrigues(T_cam_world.R)[0]
         uv, _ = cv2.projectPoints(corners, rvec, T_cam_world.t, self.camera.K, self.camera.dist)
@@ -171,11 +204,20 @@ class TrackingDetector:
         inside = np.all(lo >= b, axis=1) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
         if not np.any(inside):
             return [], []
-        ids, lo, hi = ids[inside], lo[inside], hi[inside]
-        m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1))[:, None]
+        ids, lo, hi, depth = ids[inside], lo[inside], hi[inside], depth[inside]
+        f = float(max(self.camera.K[0, 0], self.camera.K[1, 1]))
+        sigma_px = f * (sigma_attitude_rad + sigma_position_m / depth)
+        m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1) + t.sigma_margin * sigma_px)[:, None]
         x0y0 = np.maximum(np.floor(lo - m), 0).astype(int)
         x1y1 = np.minimum(np.ceil(hi + m) + 1, [w, h]).astype(int)
         if np.prod(x1y1 - x0y0, axis=1).sum() > t.max_area_frac * w * h:
             return None
         return ids.tolist(), [(x0, y0, x1, y1) for (x0, y0), (x1, y1) in zip(x0y0.tolist(), x1y1.tolist(),
                                                                              strict=True)]
+
+
+def _keep_best(found: dict[int, Detection], dets: list[Detection]) -> None:
+    """Add ``dets`` to ``found`` (by id), keeping the higher decision margin of a tag found twice."""
+    for det in dets:
+        if det.id not in found or det.decision_margin > found[det.id].decision_margin:
+            found[det.id] = det

@@ -7,6 +7,10 @@ the others' numbers:
 - ``detect``: per-frame AprilTag detection time (whole frame at decimate 1, 2 and 3, and
   tracking mode around a predicted pose) and multi-tag PnP time, with corner error against
   the simulator;
+- ``detect_water``: the pipeline's detection on the turbid scenarios (``turbid``, ``turbid_wall``)
+  against the AprilTag library at full resolution with no margin floor (recall of mapped tags,
+  false detections against the simulator's truth, detection CPU per frame), beside the settings
+  used before the water front end (decimate 3, margin >= 20, decimated regions) on the same frames;
 - ``ekf``: one propagation step and one 4-tag frame update, microseconds;
 - ``uart``: ``imu_uart_hz`` through the BNO055 driver against the emulator at 115200
   baud (burst read, with 2 % injected 0x07, and the per-vector baseline);
@@ -28,7 +32,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 HELP = "measure render, detection, EKF, UART and replay speed (and accuracy) on this machine"
-PARTS = ("render", "detect", "ekf", "uart", "replay")
+PARTS = ("render", "detect", "detect_water", "ekf", "uart", "replay")
 
 
 def add_arguments(p) -> None:
@@ -114,6 +118,95 @@ def bench_detect(quick: bool, seed: int) -> dict:
     return out
 
 
+def _legacy_detection():
+    """The detection settings before the water front end, for the before/after comparison."""
+    from fusion.detect import DetectorOptions
+    from fusion.tag_tracking import TrackingOptions
+
+    return (DetectorOptions(quad_decimate=3.0, quad_sigma=0.0, min_decision_margin=20.0, min_side_px=0.0),
+            TrackingOptions(max_sigma_m=0.05, max_sigma_rad=np.radians(0.5), sigma_margin=0.0,
+                            region_decimate=3.0, enhance=False))
+
+
+def _true_ids(dets, T_world_cam, tags: dict, cam) -> set[int]:
+    """Ids of the detections whose corners lie within 3 px of the truth's projection."""
+    import cv2
+
+    T = T_world_cam.inverse()
+    rvec = cv2.Rodrigues(T.R)[0]
+    ok = set()
+    for d in dets:
+        if d.id in tags:
+            uv, _ = cv2.projectPoints(tags[d.id].corners_world(), rvec, T.t, cam.K, cam.dist)
+            if float(np.abs(d.corners_px - uv.reshape(4, 2)).max()) < 3.0:
+                ok.add(d.id)
+    return ok
+
+
+def bench_detect_water(quick: bool, seed: int) -> dict:
+    """Recall and cost of the pipeline's detection in turbid water (see the module docstring)."""
+    from app.pipeline import Pipeline, PipelineOptions
+    from drivers.sim.rig import SimRig
+    from drivers.sources import Frame
+    from fusion.detect import DetectorOptions, TagDetector
+
+    seconds, ref_every = (20.0, 3) if quick else (60.0, 2)
+    new = PipelineOptions()
+    legacy_det, legacy_track = _legacy_detection()
+    old = PipelineOptions(detector=legacy_det, tracking=legacy_track)
+    out: dict = {"seconds": seconds, "reference_every_n_frames": ref_every,
+                 "pipeline": new.detector.to_dict()}
+    for scenario in ("turbid", "turbid_wall"):
+        rig = SimRig(scenario, seed=seed, duration_s=seconds, realtime=False)
+        cam, tags = rig.calibration.camera, rig.tagmap.by_id()
+        ref = TagDetector(DetectorOptions(quad_decimate=1.0, quad_sigma=0.0, min_decision_margin=0.0,
+                                          min_side_px=0.0, min_border_px=new.detector.min_border_px))
+        pipes = {"now": Pipeline(rig.calibration, rig.tagmap, new),
+                 "before": Pipeline(rig.calibration, rig.tagmap, old)}
+        found = {k: 0 for k in pipes}
+        extra = {k: 0 for k in pipes}
+        false = {k: 0 for k in pipes}
+        cpu = {k: 0.0 for k in pipes}
+        n_ref = frames = ref_frames = ref_frames_with_tag = 0
+        for ev in rig.events():
+            if not isinstance(ev, Frame):
+                for p in pipes.values():
+                    p.process_imu(ev)
+                continue
+            frames += 1
+            results = {}
+            for k, p in pipes.items():
+                t0 = time.thread_time()
+                r = p.process_frame(ev)
+                cpu[k] += time.thread_time() - t0
+                results[k] = r.detections
+            if frames % ref_every:
+                continue
+            ref_frames += 1
+            ref_ids = _true_ids(ref.detect(ev.gray), ev.T_world_cam_true, tags, cam)
+            n_ref += len(ref_ids)
+            ref_frames_with_tag += bool(ref_ids)
+            for k, dets in results.items():
+                ok = _true_ids(dets, ev.T_world_cam_true, tags, cam)
+                found[k] += len(ok & ref_ids)
+                extra[k] += len(ok - ref_ids)
+                false[k] += sum(1 for d in dets if d.id in tags and d.id not in ok)
+        rig.close()
+        out[scenario] = {
+            "frames": frames, "reference_frames": ref_frames,
+            "reference_frames_with_a_tag": ref_frames_with_tag, "reference_tags": n_ref,
+            **{k: {"recall": round(found[k] / n_ref, 3) if n_ref else None, "tags_beyond_reference": extra[k],
+                   "false_detections": false[k], "cpu_ms_per_frame": round(cpu[k] / frames * 1e3, 2),
+                   "tracking": pipes[k].detector.stats.to_dict()} for k in pipes},
+        }
+        b, n = out[scenario]["before"]["cpu_ms_per_frame"], out[scenario]["now"]["cpu_ms_per_frame"]
+        out[scenario]["cost_ratio_now_over_before"] = round(n / b, 2) if b else None
+    out["note"] = ("recall: mapped tags found, of those the library finds at full resolution with no margin "
+                   "floor (same border rule), every reference frame; cpu: the whole frame step (detection, "
+                   "PnP, filter) on this thread")
+    return out
+
+
 def bench_ekf(quick: bool, seed: int) -> dict:
     from fusion.filter import benchmark
 
@@ -184,8 +277,8 @@ def run(args) -> int:
     if unknown:
         print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, 'load']}"}))
         return 2
-    funcs = {"render": bench_render, "detect": bench_detect, "ekf": bench_ekf, "uart": bench_uart,
-             "load": bench_load}
+    funcs = {"render": bench_render, "detect": bench_detect, "detect_water": bench_detect_water,
+             "ekf": bench_ekf, "uart": bench_uart, "load": bench_load}
     out: dict = {"machine": _machine()}
     failed = False
     for part in parts:

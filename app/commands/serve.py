@@ -51,8 +51,20 @@ def pipeline_options(cfg, *, dead_reckoning: bool = False):
     if f.attitude_source is not None:
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking),
+    t = cfg.tags
+    tracking = TrackingOptions(enabled=t.tracking, region_decimate=t.region_decimate, enhance=t.enhance)
+    return PipelineOptions(detector=detector_options(cfg), filter=opts, tracking=tracking,
                            dead_reckoning=dead_reckoning)
+
+
+def detector_options(cfg):
+    """The AprilTag detector's settings from ``[tags]``: one place for the pipeline and ``seapose detect``."""
+    from fusion.detect import DetectorOptions
+
+    t = cfg.tags
+    return DetectorOptions(family=t.family, quad_decimate=t.decimate, quad_sigma=t.blur,
+                           refine_edges=t.refine_edges, max_hamming=t.max_hamming,
+                           min_decision_margin=t.min_margin, min_border_px=t.min_border)
 
 
 def _overrides(args: argparse.Namespace) -> dict:

@@ -51,29 +51,61 @@ def test_whole_frame_when_the_prediction_cannot_be_trusted(sim_rig):
     assert track.stats.full == 4
 
 
-def test_a_missed_tag_sends_the_same_frame_whole(sim_rig):
+def test_a_missed_tag_beside_found_ones_is_searched_again_not_the_whole_frame(sim_rig):
     rig, frames = _frames(sim_rig, 2, 0.5)
     f = frames[0]
     track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
                              TrackingOptions(full_every=10**6))
     full = TagDetector(DetectorOptions(quad_decimate=3.0)).detect(f.gray)
     assert len(track.detect(f.gray, f.T_world_cam_true, 0.001)) == len(full) > 1
-    assert track.stats.full == 0
-    # one tag blanked out of the image: its region finds nothing, so the frame is searched whole
+    assert track.stats.full == 0 and track.stats.enhanced == 0
+    # one tag blanked out of the image: its region finds nothing, nor does the contrast-stretched
+    # second look; the others confirm the prediction, so the frame is not searched whole
     d = full[0]
     x0, y0 = np.floor(d.corners_px.min(axis=0)).astype(int) - 2
     x1, y1 = np.ceil(d.corners_px.max(axis=0)).astype(int) + 3
     img = f.gray.copy()
     img[y0:y1, x0:x1] = 128
     got = track.detect(img, f.T_world_cam_true, 0.001)
-    assert track.stats.full == 1 and track.stats.researched == 1
+    assert track.stats.full == 0 and track.stats.researched == 0
+    assert track.stats.enhanced == 1 and track.stats.recovered == 0
     assert {g.id for g in got} == {x.id for x in full} - {d.id}
-    # the whole frame did not show it either: the next frames stay on regions
-    regions = track.stats.regions
-    track.detect(img, f.T_world_cam_true, 0.001)
-    assert track.stats.full == 1 and track.stats.regions > regions
-    # it comes back, and the next whole-frame search forgets that it was missing
+    # it comes back
     assert len(track.detect(f.gray, f.T_world_cam_true, 0.001)) == len(full)
+
+
+def test_a_faint_tag_is_found_by_the_contrast_stretched_search(sim_rig):
+    rig, frames = _frames(sim_rig, 2, 0.5)
+    f = frames[0]
+    track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
+                             TrackingOptions(full_every=10**6))
+    full = TagDetector(DetectorOptions(quad_decimate=3.0)).detect(f.gray)
+    d = full[0]
+    x0, y0 = np.floor(d.corners_px.min(axis=0)).astype(int) - 6
+    x1, y1 = np.ceil(d.corners_px.max(axis=0)).astype(int) + 7
+    img = f.gray.copy()
+    # the tag's patch squeezed to a few grey levels: the plain search misses it, the stretched finds it
+    patch = img[y0:y1, x0:x1].astype(float)
+    img[y0:y1, x0:x1] = (120 + (patch - patch.mean()) * 0.015).round().astype(np.uint8)
+    plain = TagDetector(DetectorOptions(quad_decimate=1.0)).detect(img[y0:y1, x0:x1])
+    assert d.id not in {p.id for p in plain}
+    got = track.detect(img, f.T_world_cam_true, 0.001)
+    assert d.id in {g.id for g in got} and track.stats.recovered == 1 and track.stats.full == 0
+
+
+def test_nothing_where_tags_were_predicted_sends_the_frame_whole(sim_rig):
+    rig, frames = _frames(sim_rig, 2, 0.5)
+    f = frames[0]
+    track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
+                             TrackingOptions(full_every=10**6))
+    track.detect(f.gray, f.T_world_cam_true, 0.001)
+    flat = np.full_like(f.gray, 128)
+    track.detect(flat, f.T_world_cam_true, 0.001)
+    assert track.stats.full == 1 and track.stats.researched == 1
+    # the whole frame did not show them either: the next frames stay on regions
+    regions = track.stats.regions
+    track.detect(flat, f.T_world_cam_true, 0.001)
+    assert track.stats.full == 1 and track.stats.regions > regions
 
 
 def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
@@ -85,7 +117,7 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
     f = frames[0]
     track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
                              TrackingOptions(full_every=10**6))
-    ids, boxes = track._predict(f.gray.shape, f.T_world_cam_true)
+    ids, boxes = track._predict(f.gray.shape, f.T_world_cam_true, 0.001, 0.0)
     assert len(ids) >= 2
     calls = iter(range(100, 200))
     c = np.array([[10.0, 10.0], [20.0, 10.0], [20.0, 20.0], [10.0, 20.0]])
@@ -98,7 +130,7 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
                 return []  # the whole-frame search
             return [Detection(next(calls), c, c.mean(axis=0), 0, 100.0)]
 
-    track.detector = _OtherIds()
+    track.detector = track.region_detector = _OtherIds()
     track.detect(f.gray, f.T_world_cam_true, 0.001)
     assert track.stats.researched == 1 and track.stats.full == 1
 
