@@ -33,9 +33,12 @@ log = logging.getLogger(__name__)
 class PipelineOptions:
     """What the chain runs: detector settings, filter options, and evaluation extras."""
 
-    # Decimate 3 with edge refinement: corners as accurate as decimate 2 and full resolution on
-    # the simulated rig (`seapose bench --only detect`), at about half decimate 2's cost.
-    detector: DetectorOptions = field(default_factory=lambda: DetectorOptions(quad_decimate=3.0))
+    # Whole frames at decimate 2 with a 0.8 px blur, regions at full resolution (tracking): in
+    # turbid water decimate 3 and a margin floor of 20 found a quarter of the tags the library
+    # finds at full resolution (`seapose bench --only detect_water`); the blur halves the cost
+    # of noisy frames. The defaults of ``[tags]`` (app.config) are the same.
+    detector: DetectorOptions = field(
+        default_factory=lambda: DetectorOptions(quad_decimate=2.0, quad_sigma=0.8))
     # Search around the tags the filter predicts (fusion/tag_tracking.py).
     tracking: TrackingOptions = field(default_factory=TrackingOptions)
     filter: object | None = None  # fusion.filter.FilterOptions; None = its defaults
@@ -60,6 +63,8 @@ class FrameResult:
     detect_ms: float
     pose_ms: float
     update_ms: float
+    fused_state: str | None = None  # fusion.filter.STATES
+    fused_cov_position: np.ndarray | None = None  # (3, 3), m^2
 
 
 def _make_filter(calibration: Calibration, tagmap: TagMap, options):
@@ -154,6 +159,8 @@ class Pipeline:
             detect_ms=(t1 - t0) * 1e3,
             pose_ms=(t2 - t1) * 1e3,
             update_ms=(t3 - t2) * 1e3,
+            fused_state=None if fused is None else fused.state,
+            fused_cov_position=None if fused is None else fused.P[:3, :3],
         )
         return result
 
@@ -241,7 +248,7 @@ def _evaluate(frames: list[FrameResult], report_dir) -> dict:
     t_ns = [f.t_ns for f in frames]
     truth = [f.truth for f in frames]
     fused = [f.fused_T_world_cam for f in frames]
-    sigma = [f.fused_sigma_position_m for f in frames]
+    sigma = [f.fused_cov_position for f in frames]
     held: list[Pose | None] = []
     last = None
     for f in frames:
@@ -253,6 +260,7 @@ def _evaluate(frames: list[FrameResult], report_dir) -> dict:
     metrics = evaluation.evaluate(
         t_ns=t_ns, fused=fused, fused_sigma=sigma, tag_only=held, imu_only=imu_only,
         truth=truth, tags_in_view=in_view,
+        states=[f.fused_state if f.fused_T_world_cam is not None else "initializing" for f in frames],
     )
     if report_dir is not None:
         from fusion import report

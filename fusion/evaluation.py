@@ -12,6 +12,7 @@ from fusion.geometry import Pose, rotation_angle
 
 log = logging.getLogger(__name__)
 
+CHI2_3_3SIGMA = 14.156  # chi-square, 3 dof, at 0.9973 (the 3-sigma probability)
 OUTAGE_MIN_S = 3.0
 OUTAGE_MAX_S = 6.0
 
@@ -101,6 +102,7 @@ def evaluate(
     tags_in_view: Sequence[bool] | None = None,
     outage_min_s: float = OUTAGE_MIN_S,
     outage_max_s: float = OUTAGE_MAX_S,
+    states: Sequence[str | None] | None = None,
 ) -> dict:
     """Compare three estimates of ``T_world_cam`` with the truth, frame by frame.
 
@@ -116,6 +118,9 @@ def evaluate(
     truth : sequence of Pose (N,)
     tags_in_view : sequence of bool (N,) or None
         Frames with a tag-based pose; default: ``tag_only[i] is not None`` before holding.
+    states : sequence of str or None (N,), optional
+        The filter's state at each frame (``fusion.filter.STATES``): adds the largest error while
+        "tracking" and the frames in each state.
 
     Returns
     -------
@@ -128,7 +133,8 @@ def evaluate(
         "fused_at_reacquisition_m", "fused_max_1s_after_m"}],
         "fused"|"tag_only"|"imu_only": STATS over windows of min_s..max_s,
         "fused_to_tag_only_rmse": ratio},
-        "nees_position": {"mean", "median", "n", "dof": 3}}``, where STATS is
+        "nees_position": {"mean", "median", "n", "dof": 3, "beyond_3sigma_fraction"},
+        "states": {"frames": {STATE: n}, "tracking_max_error_m"}}``, where STATS is
         ``{"n_frames", "coverage", "position_rmse_m", "position_max_m", "position_median_m",
         "orientation_rmse_deg"}`` (m, deg; no alignment: the tag map defines the world).
     """
@@ -174,6 +180,17 @@ def evaluate(
     outages["fused_to_tag_only_rmse"] = (f_r / t_r) if f_r is not None and t_r else None
 
     nees = []
+    states_out = None
+    if states is not None:
+        if len(states) != n:
+            raise ValueError(f"states has {len(states)} entries, truth has {n}")
+        pos_f, _, valid_f = errs["fused"]
+        tracking = np.array([s == "tracking" for s in states]) & valid_f
+        counts: dict[str, int] = {}
+        for st in states:
+            counts[str(st)] = counts.get(str(st), 0) + 1
+        states_out = {"frames": counts,
+                      "tracking_max_error_m": float(np.max(pos_f[tracking])) if np.any(tracking) else None}
     if fused_sigma is not None:
         if len(fused_sigma) != n:
             raise ValueError(f"fused_sigma has {len(fused_sigma)} entries, truth has {n}")
@@ -194,5 +211,9 @@ def evaluate(
         "no_tags_in_view": block(~in_view),
         "outages": outages,
         "nees_position": {"mean": float(np.mean(nees)) if nees else None,
-                          "median": float(np.median(nees)) if nees else None, "n": len(nees), "dof": 3},
+                          "median": float(np.median(nees)) if nees else None, "n": len(nees), "dof": 3,
+                          # 3 sigma of a 3-dof Gaussian: the NEES exceeds 14.16 with probability 0.27 %
+                          "beyond_3sigma_fraction": (float(np.mean(np.asarray(nees) > CHI2_3_3SIGMA))
+                                                     if nees else None)},
+        "states": states_out,
     }

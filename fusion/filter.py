@@ -19,7 +19,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Extrinsics, TagMap
-from fusion.ekf import ekf_update
+from fusion.consistency import ConsistencyMonitor, ConsistencyOptions
+from fusion.ekf import chi2_gate, ekf_update
 from fusion.geometry import Pose, skew
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate, propagate_nominal, readings_at
@@ -31,6 +32,9 @@ log = logging.getLogger(__name__)
 
 ATTITUDE_SOURCES = ("off", "roll_pitch", "full")
 TAG_MEASUREMENTS = ("corners", "pose")
+# What the estimate can be trusted for (DESIGN.md "Filter states"); "vision_only" is the
+# camera-only estimator's.
+STATES = ("initializing", "tracking", "coasting", "lost", "vision_only")
 
 
 # An IMU silence this many times max_imu_gap_s is not integrated across: reinitialise at the next fix.
@@ -66,6 +70,11 @@ class FilterOptions:
         Iterated-EKF relinearisations per frame (1 = plain EKF).
     init_max_ambiguity : float
         A single tag initialises only if IPPE's error ratio (best / second) is below this.
+    reinit_max_ambiguity : float
+        A single tag reinitialises only if its error ratio is below this and its pose agrees with
+        the prediction (chi-square, 3 dof, at ``gate_probability``); otherwise a reinitialisation
+        waits for several tags or for the state to be lost (a far single tag's two IPPE poses
+        are often within noise of each other, and the wrong one is a metre off).
     init_max_reproj_px : float
         A tag pose initialises only if its reprojection RMS is below this, px.
     init_sigma_velocity : float
@@ -74,11 +83,15 @@ class FilterOptions:
         At initialisation, if the IMU is still, refine roll/pitch (and the accel bias) with the
         mean accelerometer reading.
     divergence_frames : int
-        Consecutive frames with tags whose innovations all fail the gate before reinitialising.
+        Consecutive frames with tags whose innovations all fail the gate before reinitialising ...
+    divergence_s : float
+        ... or failures (three at least) that have lasted this long, s (a 10 fps camera).
     tracking_timeout_s : float
-        After this long without an accepted tag update the state is "dead_reckoning".
+        After this long without an accepted tag update the state is "coasting".
     lost_sigma_m : float
         Largest 1-sigma position after which the state is "lost".
+    consistency : ConsistencyOptions
+        The innovation monitor that scales the pixel noise to what the images show.
     attitude_sigma_rad : float
         1-sigma of the BNO055 attitude measurement, rad.
     attitude_rate_hz : float
@@ -100,16 +113,19 @@ class FilterOptions:
     view_cos_min: float = 0.2
     max_iterations: int = 3
     init_max_ambiguity: float = 0.3
+    reinit_max_ambiguity: float = 0.3
     init_max_reproj_px: float = 3.0
     init_sigma_velocity: float = 0.5
     init_gravity_align: bool = True
     divergence_frames: int = 10
+    divergence_s: float = 1.0
     tracking_timeout_s: float = 0.5
-    lost_sigma_m: float = 2.0
+    lost_sigma_m: float = 1.0
     attitude_sigma_rad: float = math.radians(2.0)
     attitude_rate_hz: float = 10.0
     yaw_offset_tau_s: float = 5.0
     max_imu_gap_s: float = 0.1
+    consistency: ConsistencyOptions = ConsistencyOptions()
 
     def __post_init__(self) -> None:
         if self.attitude_source not in ATTITUDE_SOURCES:
@@ -122,7 +138,7 @@ class FilterOptions:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
                      "tracking_timeout_s", "lost_sigma_m", "attitude_sigma_rad", "attitude_rate_hz",
-                     "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px"):
+                     "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px", "divergence_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterOptions.{name} must be > 0, got {v!r}")
@@ -130,8 +146,9 @@ class FilterOptions:
             raise ValueError("max_iterations and divergence_frames must be >= 1")
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "noise"}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("noise", "consistency")}
         d["noise"] = self.noise.to_dict()
+        d["consistency"] = {k: getattr(self.consistency, k) for k in self.consistency.__dataclass_fields__}
         return d
 
 
@@ -149,7 +166,9 @@ class FusedEstimate:
     P : numpy.ndarray (15, 15)       error-state covariance [dp, dv, dtheta (imu), dbg, dba]
     sigma_position_m : numpy.ndarray (3,)     1-sigma of the IMU position, world axes
     sigma_attitude_rad : numpy.ndarray (3,)   1-sigma of the attitude error, imu axes
-    state : str                      "tracking", "dead_reckoning" or "lost"
+    state : str                      one of ``STATES``
+    seconds_since_tag : float or None  since the last accepted tag update (None: none yet)
+    reset_count : int                (re)initialisations so far (1 after the first fix)
     """
 
     t_ns: int
@@ -162,6 +181,8 @@ class FusedEstimate:
     sigma_position_m: np.ndarray
     sigma_attitude_rad: np.ndarray
     state: str
+    seconds_since_tag: float | None = None
+    reset_count: int = 0
 
     @property
     def sigma_velocity_mps(self) -> np.ndarray:
@@ -176,6 +197,8 @@ class FusedEstimate:
         return {
             "t_ns": int(self.t_ns),
             "state": self.state,
+            "seconds_since_tag": None if self.seconds_since_tag is None else round(self.seconds_since_tag, 3),
+            "reset_count": int(self.reset_count),
             "T_world_cam": self.T_world_cam.to_dict(),
             "T_world_imu": self.T_world_imu.to_dict(),
             "velocity_world_mps": f(self.v_world),
@@ -280,6 +303,8 @@ class PoseFilter:
         self._last_att_t: int | None = None
         self._yaw = YawOffsetEstimator(o.yaw_offset_tau_s)
         self._consecutive_fail = 0
+        self._first_fail_t: int | None = None
+        self._monitor = ConsistencyMonitor(o.consistency)
         self._needs_reinit: str | None = None
         self._reinit_count = 0
         self._reinit_reason: str | None = None
@@ -410,28 +435,37 @@ class PoseFilter:
             return self._finish(FrameUpdate(int(t_ns), False, "too_old", latency_s=latency))
         e = self._hist[k]
         why = self._needs_reinit or ("lost" if self._state_name(e) == "lost" else None)
-        if why is not None and self._good_fix(tag_pose):
+        if why is not None and self._good_fix(tag_pose, e):
             re = self._initialize(t, tag_pose, int(t_ns), latency, reinit=True, why=why)
             if re.accepted:
                 self._needs_reinit = None
                 return self._finish(re)
         res = self._apply_frame(e, obs, tag_pose)
+        if res.tag_nis is not None:
+            self._monitor.add(t, res.tag_nis)
         if res.accepted:
             e.frame = (obs, tag_pose)
             self._repropagate(k)
             self._consecutive_fail = 0
+            self._first_fail_t = None
             self._last_accept_t = max(self._last_accept_t or t, t)
             self._counts["accepted"] += 1
         else:
             self._counts["rejected"] += 1
             # any refusal of corners that were there (gated, predicted behind the camera, ...)
             self._consecutive_fail += 1
+            if self._first_fail_t is None:
+                self._first_fail_t = t
         self._counts["tags_gated"] += res.n_rejected_tags
         up = FrameUpdate(int(t_ns), res.accepted, res.reason, res.n_tags, res.n_corners,
                          res.innovation_rms_px, res.mahalanobis, res.gate, False, res.n_rejected_tags,
                          latency,
                          self._entry_estimate(e))
-        diverged = self._consecutive_fail >= self.options.divergence_frames
+        o = self.options
+        diverged = (self._consecutive_fail >= o.divergence_frames
+                    or (self._consecutive_fail >= 3 and (t - self._first_fail_t) * 1e-9 >= o.divergence_s))
+        if diverged and not self._good_fix(tag_pose, None):
+            diverged = False  # nothing trustworthy to start again from: keep coasting (sigma grows)
         if diverged or not e.x.is_finite():
             why = (f"{self._consecutive_fail} consecutive frames failed the gate ({res.reason})" if diverged
                    else "non-finite state")
@@ -440,11 +474,25 @@ class PoseFilter:
                 return self._finish(re)
         return self._finish(up)
 
-    def _good_fix(self, tag_pose) -> bool:
-        """A tag pose good enough to (re)initialise from: multi-tag, or one unambiguous tag."""
+    def _good_fix(self, tag_pose, e: _Entry | None) -> bool:
+        """A tag pose good enough to reinitialise from: several tags, or one unambiguous tag that
+        agrees with the prediction at ``e`` (a state lost to its covariance agrees with anything;
+        without ``e``, a state that diverged, a single tag is never enough)."""
         o = self.options
-        return (tag_pose is not None and tag_pose.reproj_rms_px <= o.init_max_reproj_px
-                and (tag_pose.n_tags > 1 or tag_pose.ambiguity <= o.init_max_ambiguity))
+        if tag_pose is None or tag_pose.reproj_rms_px > o.init_max_reproj_px:
+            return False
+        if tag_pose.n_tags > 1:
+            return True
+        if tag_pose.ambiguity > o.reinit_max_ambiguity or e is None or not e.x.is_finite():
+            return False
+        p_pred = e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t
+        d = tag_pose.T_world_cam.t - p_pred
+        C = e.P[P_SL, P_SL] + np.asarray(tag_pose.cov_cam, float)[3:, 3:] * max(o.pixel_sigma_px, 1.0) ** 2
+        try:
+            m2 = float(d @ np.linalg.solve(C, d))
+        except np.linalg.LinAlgError:
+            return False
+        return m2 <= chi2_gate(3, o.gate_probability)
 
     def _finish(self, up: FrameUpdate) -> FrameUpdate:
         self._last_update = up
@@ -461,7 +509,10 @@ class PoseFilter:
             res = tag_pose_update(e.x, e.P, tag_pose.T_world_cam, cov, self._T_imu_cam, o.gate_probability,
                                   tag_pose.n_tags)
         else:
-            res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, self._corner_noise,
+            noise = self._corner_noise
+            if self._monitor.scale != 1.0:
+                noise = replace(noise, base_px=noise.base_px * self._monitor.scale)
+            res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, noise,
                                     o.gate_probability, o.max_iterations)
         if res.accepted:
             e.x, e.P = res.x, res.P
@@ -542,6 +593,7 @@ class PoseFilter:
         self._repropagate(0)
         self._initialized = True
         self._consecutive_fail = 0
+        self._first_fail_t = None
         self._last_accept_t = t
         self._counts["accepted"] += 1
         if reinit:
@@ -610,7 +662,10 @@ class PoseFilter:
             return "lost"
         if self.options.tag_updates and self._is_tracking(e.t_ns):
             return "tracking"
-        return "dead_reckoning"
+        return "coasting"
+
+    def _seconds_since_tag(self, t: int) -> float | None:
+        return None if self._last_accept_t is None else max(0.0, (t - self._last_accept_t) * 1e-9)
 
     def _entry_estimate(self, e: _Entry) -> FusedEstimate:
         T_world_imu = e.x.T_world_imu
@@ -619,7 +674,8 @@ class PoseFilter:
             t_ns=e.t_ns, T_world_imu=T_world_imu, T_world_cam=T_world_imu @ self._T_imu_cam,
             v_world=e.x.v_world.copy(), gyro_bias=e.x.gyro_bias.copy(), accel_bias=e.x.accel_bias.copy(),
             P=e.P.copy(), sigma_position_m=np.sqrt(d[P_SL]), sigma_attitude_rad=np.sqrt(d[TH_SL]),
-            state=self._state_name(e),
+            state=self._state_name(e), seconds_since_tag=self._seconds_since_tag(e.t_ns),
+            reset_count=self._reinit_count + (1 if self._initialized else 0),
         )
 
     def _estimate_at_time(self, t: int) -> FusedEstimate | None:
@@ -689,9 +745,12 @@ class PoseFilter:
         """State, counts, last innovation statistics and reinitialisations (JSON-ready)."""
         est = self.estimate()
         return {
-            "state": "uninitialized" if est is None else est.state,
+            "state": "initializing" if est is None else est.state,
+            "seconds_since_tag": None if est is None or est.seconds_since_tag is None
+            else round(est.seconds_since_tag, 3),
             "initialized": self._initialized,
             "t_ns": None if est is None else int(est.t_ns),
+            "consistency": self._monitor.status(),
             "counts": dict(self._counts),
             "consecutive_gate_failures": self._consecutive_fail,
             "reinit_count": self._reinit_count,

@@ -38,6 +38,12 @@ class ImuNoise:
         before calibration).
     gravity : float
         Magnitude of gravity, m/s^2.
+    gyro_scale_noise : float
+        Rate-proportional white noise, (rad/s/sqrt(Hz)) per (rad/s) of rate: the gyroscope's
+        scale-factor and cross-axis errors (datasheet sensitivity tolerance and cross-axis
+        sensitivity, of the order of 1 %), which no bias state follows through a turn.
+    accel_scale_noise : float
+        The same for the accelerometer, per (m/s^2) of acceleration beyond gravity.
 
     References
     ----------
@@ -51,10 +57,14 @@ class ImuNoise:
     accel_bias_prior: float = 0.05  # m/s^2
     gyro_bias_prior: float = 0.2 * _DEG  # rad/s
     gravity: float = _G  # m/s^2
+    gyro_scale_noise: float = 0.0  # (rad/s/sqrt(Hz)) / (rad/s)
+    accel_scale_noise: float = 0.0  # (m/s^2/sqrt(Hz)) / (m/s^2)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            zero_ok = name in ("gyro_scale_noise", "accel_scale_noise")
+            if not (isinstance(value, int | float) and math.isfinite(value) and (value > 0 or
+                                                                               (zero_ok and value == 0))):
                 raise ValueError(f"ImuNoise.{name} must be a finite number > 0, got {value!r}")
 
     def to_dict(self) -> dict:

@@ -72,7 +72,17 @@ def propagate(
     F[TH_SL, BG_SL] = (skew(w_imu) * (0.5 * dt) - _I3) * dt  # -(right Jacobian, first order) dt
     P_new = F @ P @ F.T
     P_new = (P_new + P_new.T) * 0.5
-    P_new.ravel()[::DIM + 1] += _noise_diagonal(noise) * dt
+    diag = P_new.ravel()[::DIM + 1]
+    diag += _noise_diagonal(noise) * dt
+    # Scale-factor and cross-axis errors: noise in proportion to the rate and to the acceleration
+    # the IMU measures beyond gravity (an error the bias states cannot follow through a turn).
+    if noise.gyro_scale_noise > 0:
+        wx, wy, wz = w_imu.tolist()
+        diag[TH_SL] += (noise.gyro_scale_noise**2 * (wx * wx + wy * wy + wz * wz)) * dt
+    if noise.accel_scale_noise > 0:
+        ax_, ay_, az_ = (R_mid @ a_imu).tolist()
+        az_ -= noise.gravity
+        diag[V_SL] += (noise.accel_scale_noise**2 * (ax_ * ax_ + ay_ * ay_ + az_ * az_)) * dt
     return x_new, P_new
 
 

@@ -136,6 +136,8 @@ class TagUpdate:
     gate : float              sqrt of the chi-square gate for the frame's dof
     y : numpy.ndarray (2N,)   prior residual, px
     iterations : int
+    tag_nis : numpy.ndarray (T,)  per-tag NIS (8 dof) before the per-tag gate, of every tag in front
+                              of the camera (``fusion.consistency``)
     """
 
     accepted: bool
@@ -150,6 +152,7 @@ class TagUpdate:
     gate: float = float("nan")
     y: np.ndarray | None = None
     iterations: int = 0
+    tag_nis: np.ndarray | None = None
 
 
 def tag_corner_update(
@@ -195,7 +198,7 @@ def tag_corner_update(
     keep[front[bad]] = False
     if not np.any(keep):
         return TagUpdate(False, "all_tags_gated", x, P, n_rejected_tags=n_rej,
-                         innovation_rms_px=float(np.sqrt(np.mean(r_all**2) * 2)))
+                         innovation_rms_px=float(np.sqrt(np.mean(r_all**2) * 2)), tag_nis=nis_b)
     corners = np.repeat(keep, 4)
     rows = np.repeat(keep, 8)
     H0, r0 = H[rows], r_all[rows]
@@ -207,10 +210,10 @@ def tag_corner_update(
     try:
         res = ekf_update(np.zeros(DIM), P, H0, r0, Rm)
     except np.linalg.LinAlgError:
-        return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms)
+        return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms, tag_nis=nis_b)
     if res.nis > gate:
         return TagUpdate(False, "gate", x, P, n_tags, n_corners, n_rej, rms, res.mahalanobis,
-                         float(np.sqrt(gate)), r0)
+                         float(np.sqrt(gate)), r0, tag_nis=nis_b)
     dx, P_post, it = res.x, res.P, 1
     # Iterated EKF: relinearise at the updated state while the correction keeps moving.
     obj_k = img_k = None
@@ -232,7 +235,7 @@ def tag_corner_update(
     x_post = inject(x, dx)
     P_post = reset_covariance(P_post, dx[TH_SL])
     return TagUpdate(True, "ok", x_post, P_post, n_tags, n_corners, n_rej, rms, res.mahalanobis,
-                     float(np.sqrt(gate)), r0, it)
+                     float(np.sqrt(gate)), r0, it, nis_b)
 
 
 def tag_pose_update(

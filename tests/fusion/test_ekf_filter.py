@@ -60,10 +60,10 @@ def test_tracks_through_latency_and_outage(outage_run):
     json.dumps(res[-1][1].to_dict())
 
 
-def test_dead_reckoning_state_during_outage(outage_run):
+def test_coasting_state_during_outage(outage_run):
     _, _, res, _ = outage_run
     states = {up.estimate.state for t, up, _ in res if up.estimate is not None and 8e9 < t < 10.9e9}
-    assert states == {"dead_reckoning"}
+    assert states == {"coasting"}
     assert all(not up.accepted for t, up, _ in res if 7.1e9 < t < 11e9)
 
 
@@ -98,7 +98,7 @@ def test_ambiguous_single_tag_does_not_initialise():
     tp = TagPoseResult(Pose.identity(), (3,), 0.3, np.eye(6) * 1e-6, ambiguity=0.9)
     up = f.add_frame(150_000_000, [], tp)
     assert not up.accepted and "ambiguous" in up.reason
-    assert f.estimate() is None and f.status()["state"] == "uninitialized"
+    assert f.estimate() is None and f.status()["state"] == "initializing"
 
 
 def test_divergence_reinitialises_and_says_so():
@@ -161,7 +161,7 @@ def test_imu_only_mode_and_roll_pitch_attitude():
         f = PoseFilter(cam, tm, ext, FilterOptions(tag_updates=False, attitude_source=src))
         res = run_filter(f, events)
         est = f.estimate()
-        assert est.state in ("dead_reckoning", "lost")  # sigma grows past lost_sigma_m without tags
+        assert est.state in ("coasting", "lost")  # sigma grows past lost_sigma_m without tags
         R_true = traj.R(est.t_ns * 1e-9)
         z_err = math.degrees(math.acos(np.clip((est.T_world_imu.R @ R_true.T)[2, 2], -1, 1)))
         tilt[src] = z_err
@@ -184,3 +184,40 @@ def test_options_validate():
         FilterOptions(attitude_source="compass")
     with pytest.raises(ValueError, match="gate_probability"):
         FilterOptions(gate_probability=1.5)
+
+
+def test_coasting_counts_seconds_since_the_last_tag_and_then_says_lost(outage_run):
+    _, _, res, _ = outage_run
+    coast = [(t, up.estimate) for t, up, _ in res if up.estimate is not None and 7.6e9 < t < 10.9e9]
+    assert {e.state for _, e in coast} == {"coasting"}
+    for t, e in coast:  # the outage began at 7.0 s: the last accepted tag is just before it
+        assert e.seconds_since_tag == pytest.approx((t - 7.0e9) * 1e-9, abs=0.1)
+    after = [up.estimate for t, up, _ in res if up.estimate is not None and t > 11.5e9]
+    assert after[-1].state == "tracking" and after[-1].seconds_since_tag < 0.1
+    assert after[-1].reset_count == 1  # initialised once, never reinitialised
+    # with no tags after the fix the covariance grows until the state is "lost"
+    sc = Scenario(duration_s=40.0, seed=2)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext, FilterOptions(tag_updates=False, lost_sigma_m=0.5))
+    run_filter(f, events)
+    st = f.status()
+    assert st["state"] == "lost" and st["seconds_since_tag"] > 30
+
+
+def test_a_single_tag_that_disagrees_with_the_prediction_does_not_reinitialise():
+    """After a long IMU gap a reinitialisation is due; a lone tag pose 0.8 m off the prediction
+    (the wrong IPPE solution, say) is refused however clear its ambiguity ratio, and the state
+    waits for one that agrees."""
+    sc = Scenario(duration_s=4.0, seed=4)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext, FilterOptions(pixel_sigma_px=0.5))
+    run_filter(f, events)
+    f._needs_reinit = "test"
+    last = next(ev for ev in reversed(events) if ev[0] == "frame")
+    _, t_ns, dets, tp, _ = last
+    one = TagPoseResult(T_world_cam=Pose(tp.T_world_cam.R, tp.T_world_cam.t + [0.8, 0.0, 0.0]),
+                        tag_ids=tp.tag_ids[:1], reproj_rms_px=0.3, cov_cam=tp.cov_cam, ambiguity=0.01)
+    assert not f._good_fix(one, f._hist[-1])
+    assert f._good_fix(replace(one, T_world_cam=tp.T_world_cam), f._hist[-1])
+    assert not f._good_fix(replace(one, T_world_cam=tp.T_world_cam), None)  # diverged: no lone tag
+    assert f._good_fix(replace(one, tag_ids=(1, 2)), None)
