@@ -54,8 +54,8 @@ def _settings(args):
             raise ValueError(f"tag map {tm_path}: {res.error}")
         tagmap = res.value
     opts = detector_options(cfg, tagmap)
-    origin = {k: "pipeline" for k in ("decimate", "refine_edges", "min_margin", "min_border_px",
-                                        "max_hamming", "blur")}
+    origin = {k: "[tags]" for k in ("decimate", "refine_edges", "min_margin", "min_border_px",
+                                      "max_hamming", "blur")}
     origin["family"] = (f"tag map {tm_path}" if tagmap is not None
                         else "[tags] family" if cfg.tags.family else "default")
     refine = None if args.refine_edges is None else args.refine_edges == "on"
@@ -97,7 +97,8 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({"settings": settings, "settings_from": origin, "images": results}))
     else:
-        print("detector: " + ", ".join(f"{k} {v} ({origin.get(k, 'pipeline')})" for k, v in settings.items()))
+        print("detector: " + ", ".join(f"{k} {v} ({origin[k]})" if k in origin else f"{k} {v}"
+                                       for k, v in settings.items()))
         for r in results:
             print(f"{r['image']}: {len(r['detections'])} tag(s)")
             for d in r["detections"]:

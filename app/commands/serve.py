@@ -30,20 +30,20 @@ _ATTITUDE = {"none": "off", "roll_pitch": "roll_pitch", "roll_pitch_yaw": "full"
 
 
 def detector_options(cfg, tagmap=None):
-    """The pipeline's tag detector settings from the configuration (``[tags]``): one source for
-    ``serve``, ``record``, ``replay`` and ``seapose detect``.
+    """The AprilTag detector's settings from ``[tags]``: one place for ``serve``, ``record``,
+    ``replay`` and ``seapose detect``.
 
     The family is the tag map's when one is given (the pipeline always detects its map's family),
     else ``[tags] family``, else tag36h11.
     """
-    from dataclasses import replace
-
-    from app.pipeline import PipelineOptions
     from core.tag_families import DEFAULT_FAMILY
+    from fusion.detect import DetectorOptions
 
-    base = PipelineOptions().detector
-    family = tagmap.family if tagmap is not None else (cfg.tags.family or DEFAULT_FAMILY)
-    return replace(base, family=family)
+    t = cfg.tags
+    family = tagmap.family if tagmap is not None else (t.family or DEFAULT_FAMILY)
+    return DetectorOptions(family=family, quad_decimate=t.decimate, quad_sigma=t.blur,
+                           refine_edges=t.refine_edges, max_hamming=t.max_hamming,
+                           min_decision_margin=t.min_margin, min_border_px=t.min_border)
 
 
 def family_problem(cfg, tagmap, where: str) -> str | None:
@@ -77,9 +77,10 @@ def pipeline_options(cfg, *, dead_reckoning: bool = False):
     if f.attitude_source is not None:
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(detector=detector_options(cfg), filter=opts,
-                           tracking=TrackingOptions(enabled=cfg.tags.tracking), dead_reckoning=dead_reckoning,
-                           family=cfg.tags.family)
+    t = cfg.tags
+    tracking = TrackingOptions(enabled=t.tracking, region_decimate=t.region_decimate, enhance=t.enhance)
+    return PipelineOptions(detector=detector_options(cfg), filter=opts, tracking=tracking,
+                           dead_reckoning=dead_reckoning, family=t.family)
 
 
 def _overrides(args: argparse.Namespace) -> dict:

@@ -45,7 +45,9 @@ def test_defaults_are_the_pipelines_with_the_tag_maps_family(tmp_path, capsys):
     assert out["images"][0]["detections"] == [] and out["settings_from"]["decimate"] == "command line"
     assert main(["detect", str(img)]) == 0
     text = capsys.readouterr().out
-    assert text.startswith("detector: family tag16h5 (tag map") and "decimate 3.0 (pipeline)" in text
+    pipe = detector_options(load_config(None))
+    assert text.startswith("detector: family tag16h5 (tag map")
+    assert f"decimate {pipe.quad_decimate} ([tags])" in text
 
 
 def test_a_configured_family_is_used_without_a_tag_map(tmp_path, capsys):
