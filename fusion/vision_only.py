@@ -64,9 +64,6 @@ class VisionOnlyOptions:
         1-sigma of the unknown velocity (m/s) and angular rate (rad/s) at the start.
     divergence_frames : int
         This many gated frames in a row restart the estimator from the next good pose.
-    tracking_timeout_s : float
-        ``seconds_since_tag`` above this: no longer following the tags (the state becomes "coasting"
-        while the position 1-sigma is below ``lost_sigma_m``).
     lost_sigma_m : float
         Largest position 1-sigma before the state is "lost" (and restarts at the next good pose).
     """
@@ -81,7 +78,6 @@ class VisionOnlyOptions:
     init_sigma_velocity: float = 0.5
     init_sigma_rate: float = 1.0
     divergence_frames: int = 10
-    tracking_timeout_s: float = 0.5
     lost_sigma_m: float = 2.0
 
     def __post_init__(self) -> None:
@@ -113,7 +109,8 @@ class VisionEstimate:
     P : numpy.ndarray (12, 12)        error-state covariance [dp, dv, dtheta (cam), dw]
     sigma_position_m : numpy.ndarray (3,)
     sigma_attitude_rad : numpy.ndarray (3,)   camera axes
-    state : str                       "vision_only", "coasting" or "lost"
+    state : str                       "vision_only" ("seconds_since_tag" says how long it has
+                                      coasted on the motion model) or "lost"
     seconds_since_tag : float         since the last accepted tag pose, s
     """
 
@@ -351,8 +348,7 @@ class VisionOnlyEstimator:
         sig = math.sqrt(max(P[0, 0], P[1, 1], P[2, 2], 0.0))
         if sig > self.options.lost_sigma_m or not np.isfinite(self._p).all():
             return "lost"
-        since = (t - self._last_tag_t) * 1e-9 if self._last_tag_t is not None else math.inf
-        return STATE if since <= self.options.tracking_timeout_s else "coasting"
+        return STATE  # DESIGN.md's state without an IMU; seconds_since_tag tells a coast apart
 
     def _estimate(self, t: int) -> VisionEstimate:
         p, R, P, _ = self._predicted(t)

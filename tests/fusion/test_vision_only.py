@@ -65,11 +65,16 @@ def test_covariance_grows_without_tags_and_tracks_again():
         assert not up.accepted and up.reason == "no_tag_pose"
         sig.append(up.estimate.sigma_position_m.max())
     assert all(b > a for a, b in zip(sig, sig[1:], strict=False))
-    assert est.estimate().state == "coasting" and est.estimate().seconds_since_tag > 1.9
+    assert est.estimate().state == "vision_only" and est.estimate().seconds_since_tag > 1.9
     # q t^3 / 3 for 2 s at 0.5 m/s^2/sqrt(Hz) alone is 0.58 m: the growth is there, honestly
     assert sig[-1] > math.sqrt(0.25 * 8 / 3) * 0.9
     up = est.add_frame(120 * DT_NS, _measure(_truth(120 * DT_NS * 1e-9), rng))
-    assert up.accepted and up.estimate.state == "vision_only"
+    assert up.accepted and up.estimate.state == "vision_only" and up.estimate.seconds_since_tag == 0.0
+    for k in range(121, 300):  # 6 s more without tags: the 1-sigma passes lost_sigma_m, 2 m
+        up = est.add_frame(k * DT_NS, None)
+    assert up.estimate.state == "lost" and est.status()["state"] == "lost"
+    up = est.add_frame(300 * DT_NS, _measure(_truth(300 * DT_NS * 1e-9), rng))
+    assert up.reason == "reinitialized" and up.estimate.state == "vision_only"
 
 
 def test_outliers_are_gated_and_a_persistent_jump_restarts_it():
