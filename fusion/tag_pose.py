@@ -4,6 +4,9 @@
 corners and the tag map, with OpenCV's distortion model handling undistortion:
 - two or more tags: SQPnP (globally optimal, any point layout), then
   Levenberg-Marquardt refinement;
+- three or more tags that do not agree (the joint solution misses their corners by pixels): the
+  one tag without which the others agree (a false decode of a mapped id, common with the small
+  families such as tag16h5, or a tag moved since the survey) is left out and the pose solved again;
 - one tag: IPPE-square gives the two solutions of a planar square; the one with
   the lower reprojection error wins, and their error ratio says how ambiguous
   the choice was (a tag seen nearly face-on flips between them).
@@ -47,6 +50,8 @@ class TagPoseResult:
     ambiguity : float
         For a single tag: error(best) / error(second) of IPPE's two solutions
         (near 1: ambiguous). 0 for multi-tag solutions.
+    rejected_ids : tuple[int, ...]
+        Mapped tags seen but left out as outliers of the joint solution.
     """
 
     T_world_cam: Pose
@@ -54,6 +59,7 @@ class TagPoseResult:
     reproj_rms_px: float
     cov_cam: np.ndarray
     ambiguity: float = 0.0
+    rejected_ids: tuple[int, ...] = ()
 
     @property
     def n_tags(self) -> int:
@@ -115,17 +121,52 @@ def _left_jacobian(r: np.ndarray) -> np.ndarray:
             + (theta - np.sin(theta)) / theta**3 * (K @ K))
 
 
+def _rms(obj, img, rvec, tvec, camera: CameraCalibration) -> float:
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
+    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+
+
+def _solve(obj, img, camera: CameraCalibration):
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        return None
+    return cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
+
+
+def _outlier_tag(obj, img, n_tags: int, camera: CameraCalibration, outlier_px: float) -> int | None:
+    """The tag without which the others agree (RMS within ``outlier_px``), when the joint solution
+    does not: leave-one-out, since a least-squares fit spreads one bad tag's error over all."""
+    best, best_rms = None, outlier_px
+    for k in range(n_tags):
+        keep = np.ones(4 * n_tags, bool)
+        keep[4 * k:4 * k + 4] = False
+        sol = _solve(obj[keep], img[keep], camera)
+        if sol is None:
+            continue
+        rms = _rms(obj[keep], img[keep], *sol, camera)
+        if rms < best_rms:
+            best, best_rms = k, rms
+    return best
+
+
 def estimate_camera_pose(
     detections: Sequence[Detection],
     tagmap: TagMap,
     camera: CameraCalibration,
     *,
     sigma_px: float = 1.0,
+    outlier_px: float = 4.0,
 ) -> TagPoseResult | None:
-    """``T_world_cam`` from all mapped tags in ``detections``, or None if none are mapped."""
+    """``T_world_cam`` from all mapped tags in ``detections``, or None if none are mapped.
+
+    With three or more tags whose joint solution misses their corners by more than ``outlier_px``
+    RMS, the one tag without which the others agree within ``outlier_px`` is dropped and the pose
+    solved again, one tag at a time while three are left; the dropped ids are in ``rejected_ids``.
+    """
     obj, img, ids = _correspondences(detections, tagmap)
     if not ids:
         return None
+    rejected: list[int] = []
     ambiguity = 0.0
     if len(ids) == 1:
         # IPPE-square needs the tag's own frame: solve there, then move to world.
@@ -145,14 +186,26 @@ def estimate_camera_pose(
         rvec = cv2.Rodrigues(T_cam_world.R)[0]
         tvec = T_cam_world.t.reshape(3, 1)
     else:
-        ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
-        if not ok:
-            return None
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
+        while True:
+            sol = _solve(obj, img, camera)
+            if sol is None:
+                return None
+            rvec, tvec = sol
+            bad = None
+            if len(ids) >= 3 and _rms(obj, img, rvec, tvec, camera) > outlier_px:
+                bad = _outlier_tag(obj, img, len(ids), camera, outlier_px)
+            if bad is None:
+                break
+            rejected.append(ids[bad])
+            keep = np.ones(len(ids) * 4, bool)
+            keep[4 * bad:4 * bad + 4] = False
+            obj, img, ids = obj[keep], img[keep], ids[:bad] + ids[bad + 1:]
+        if rejected:
+            log.debug("tags %s left out of the pose: their corners miss the others' solution", rejected)
     R_cw = cv2.Rodrigues(rvec)[0]
     t_cw = tvec.ravel()
     if np.all((R_cw @ obj.T)[2] + t_cw[2] <= 0):
         return None  # every point behind the camera: a degenerate solution
     rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
-                         cov_cam=cov, ambiguity=ambiguity)
+                         cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected))

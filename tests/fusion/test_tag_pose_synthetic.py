@@ -101,3 +101,18 @@ def test_covariance_mapping_matches_finite_differences():
         ref = A @ cov_rt @ A.T
         _, got = _fit(obj, np.zeros((len(obj), 2)), rvec, tvec, cam, 0.5)
         assert np.abs(got - ref).max() < 1e-4 * np.abs(ref).max()
+
+
+def test_a_false_decode_of_a_mapped_id_is_left_out():
+    cam, tm = CameraCalibration(), floor_map(n=6)
+    truth = looking_down(0.3, 0.4, 1.5)
+    rng = np.random.default_rng(9)
+    dets = project(tm, cam, truth, noise_px=0.2, rng=rng)
+    clean = estimate_camera_pose(dets, tm, cam)
+    assert clean.rejected_ids == ()
+    # id 4 decoded on some texture 80 px away from where tag 4 is
+    fake = Detection(4, dets[4].corners_px + [80.0, -35.0], dets[4].center_px + [80.0, -35.0], 1, 8.0)
+    res = estimate_camera_pose(dets[:4] + [fake] + dets[5:], tm, cam)
+    assert res.rejected_ids == (4,) and 4 not in res.tag_ids and res.n_tags == 5
+    assert np.linalg.norm(res.T_world_cam.t - truth.t) < 0.005
+    assert res.reproj_rms_px < 1.0
