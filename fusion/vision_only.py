@@ -47,10 +47,12 @@ class VisionOnlyOptions:
     Attributes
     ----------
     accel_noise : float
-        White acceleration noise density of the motion model, m/s^2/sqrt(Hz) (a diver's or an
-        ROV's camera: changes of speed of ~0.3 m/s within a second).
+        White acceleration noise density of the motion model, m/s^2/sqrt(Hz).
     angular_accel_noise : float
-        White angular acceleration noise density, rad/s^2/sqrt(Hz).
+        White angular acceleration noise density, rad/s^2/sqrt(Hz). Both 2.0: on the simulated
+        camera-only runs (tank survey at 30 fps, the hand-held extrinsics wobble at 10 fps) the
+        estimate is then as close to the truth as the tag poses (median and 90th percentile) with
+        a third of their jitter; at 0.5 it lagged the wobble (90th percentile 3.4x the tags').
     pixel_sigma_px : float
         Tag corner noise (1 sigma) the tag pose covariance is scaled to, px.
     tag_pose_sigma_px : float
@@ -68,8 +70,8 @@ class VisionOnlyOptions:
         Largest position 1-sigma before the state is "lost" (and restarts at the next good pose).
     """
 
-    accel_noise: float = 0.5
-    angular_accel_noise: float = 0.5
+    accel_noise: float = 2.0
+    angular_accel_noise: float = 2.0
     pixel_sigma_px: float = 0.5
     tag_pose_sigma_px: float = 1.0
     gate_probability: float = 0.9999

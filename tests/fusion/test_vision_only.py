@@ -56,7 +56,7 @@ def test_follows_the_motion_smoother_than_the_tag_poses_with_honest_covariance()
 
 def test_covariance_grows_without_tags_and_tracks_again():
     rng = np.random.default_rng(4)
-    est = VisionOnlyEstimator(options=_options())
+    est = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5))
     for k in range(60):
         est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
     sig = [est.estimate().sigma_position_m.max()]
@@ -109,7 +109,7 @@ def test_starts_only_from_an_unambiguous_pose_and_refuses_old_frames():
 
 def test_a_pose_with_a_large_residual_counts_for_less():
     rng = np.random.default_rng(7)
-    est = VisionOnlyEstimator(options=_options())
+    est = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5))
     for k in range(60):
         est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
     T = _truth(60 * DT_NS * 1e-9)
