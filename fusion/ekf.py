@@ -56,7 +56,8 @@ def _is_diagonal(R: np.ndarray) -> bool:
     return not np.any(R - np.diag(np.diagonal(R)))
 
 
-def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray) -> EkfUpdate:
+def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray,
+               R_inv: np.ndarray | None = None) -> EkfUpdate:
     """Kalman update with a residual given by the caller.
 
     Parameters
@@ -71,6 +72,9 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         Residual ``z - h(x)`` (the caller's residual handles angles/manifolds).
     R : numpy.ndarray (m, m)
         Measurement noise covariance.
+    R_inv : numpy.ndarray (m, m), optional
+        Its inverse, when the caller has it cheaply (a block-diagonal ``R``): lets a large
+        non-diagonal ``R`` take the information form too.
 
     Returns
     -------
@@ -92,14 +96,18 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         If ``S`` (or ``P``) is not positive definite.
     """
     n, m = P.shape[0], H.shape[0]
-    if m > _INFO_FORM_MIN_ROWS and _is_diagonal(R):
-        w = 1.0 / np.diagonal(R)
+    diagonal = R_inv is None and m > _INFO_FORM_MIN_ROWS and _is_diagonal(R)
+    if m > _INFO_FORM_MIN_ROWS and (diagonal or R_inv is not None):
         d = np.sqrt(np.diagonal(P))
-        if np.any(d <= 0) or np.any(~np.isfinite(w)) or np.any(w <= 0):
-            raise np.linalg.LinAlgError("P and R must be positive definite")
+        if diagonal:
+            w = 1.0 / np.diagonal(R)
+            if np.any(~np.isfinite(w)) or np.any(w <= 0):
+                raise np.linalg.LinAlgError("R must be positive definite")
+        if np.any(d <= 0) or not np.all(np.isfinite(d)):
+            raise np.linalg.LinAlgError("P must be positive definite")
         Pn = P / np.outer(d, d)
         Hn = H * d  # H D
-        HtW = Hn.T * w
+        HtW = Hn.T * w if diagonal else Hn.T @ R_inv
         A = np.linalg.inv(Pn) + HtW @ Hn
         A = 0.5 * (A + A.T)
         L = np.linalg.cholesky(A)  # raises LinAlgError if not PD
@@ -107,8 +115,9 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         Ainv = Li.T @ Li
         K = d[:, None] * (Ainv @ HtW)  # D A^-1 (H D)^T W
         b = HtW @ r
-        nis = float(r @ (w * r) - b @ (Ainv @ b))
-        KR = K * np.diagonal(R)
+        rWr = r @ (w * r) if diagonal else r @ (R_inv @ r)
+        nis = float(rWr - b @ (Ainv @ b))
+        KR = K * np.diagonal(R) if diagonal else K @ R
     else:
         S = H @ P @ H.T + R
         L = np.linalg.cholesky(S)

@@ -66,6 +66,11 @@ class FilterOptions:
         Corner sigma grows as ``1 + range / range_ref_m``.
     view_cos_min : float
         Corner sigma grows as ``1 / sqrt(max(cos(view angle), view_cos_min))``.
+    tag_scale_sigma : float
+        1-sigma of a tag's printed scale (fraction), shared by its four corners.
+    edge_sigma_px : float
+        1-sigma of the offset of a tag's fitted edges at a decision margin of 30, px (see
+        ``fusion.update_tags.CornerNoise``): the range error of a blurred, low-contrast tag.
     max_iterations : int
         Iterated-EKF relinearisations per frame (1 = plain EKF).
     init_max_ambiguity : float
@@ -111,6 +116,8 @@ class FilterOptions:
     tag_measurement: str = "corners"
     range_ref_m: float = 4.0
     view_cos_min: float = 0.2
+    tag_scale_sigma: float = 0.002
+    edge_sigma_px: float = 0.25
     max_iterations: int = 3
     init_max_ambiguity: float = 0.3
     reinit_max_ambiguity: float = 0.3
@@ -295,7 +302,8 @@ class PoseFilter:
         self._T_imu_cam = extrinsics.T_imu_cam
         self._offset_ns = int(round(extrinsics.time_offset_s * 1e9))
         o = self.options
-        self._corner_noise = CornerNoise(o.pixel_sigma_px, o.range_ref_m, o.view_cos_min)
+        self._corner_noise = CornerNoise(o.pixel_sigma_px, o.range_ref_m, o.view_cos_min, o.tag_scale_sigma,
+                                         o.edge_sigma_px)
         self._hist: list[_Entry] = []
         self._times: list[int] = []
         self._initialized = False
@@ -335,7 +343,9 @@ class PoseFilter:
             gap = (t - prev.t_ns) * 1e-9
             if gap > self.options.max_imu_gap_s:
                 self._counts["imu_gaps"] += 1
-                log.warning("IMU gap of %.3f s", gap)
+                n_gaps = self._counts["imu_gaps"]
+                if n_gaps <= 5 or n_gaps % 100 == 0:  # a starved host makes many: count, do not flood
+                    log.warning("IMU gap of %.3f s (%d so far)", gap, n_gaps)
                 if gap > LONG_GAP_FACTOR * self.options.max_imu_gap_s:
                     # integrating across a long silence is meaningless: start again at the next fix
                     self._needs_reinit = f"IMU gap of {gap:.2f} s"

@@ -52,13 +52,17 @@ class ImuNoise:
 
     accel_noise_density: float = 150e-6 * _G  # m/s^2/sqrt(Hz)
     gyro_noise_density: float = 0.014 * _DEG  # rad/s/sqrt(Hz)
-    accel_bias_random_walk: float = 2.0e-4  # m/s^3/sqrt(Hz)
-    gyro_bias_random_walk: float = 2.0e-5  # rad/s^2/sqrt(Hz)
+    # The bias walks and the scale terms cover what a real BNO055 does beyond white noise and a
+    # slow bias (datasheet temperature drifts, 1 % sensitivity tolerance and cross-axis terms):
+    # with the simulator's errors alone (2e-4, 2e-5, no scale terms) the filter was consistent on
+    # its own simulator and 4-5x overconfident on a datasheet BNO055 (NEES 19 on the turbid run).
+    accel_bias_random_walk: float = 1.0e-3  # m/s^3/sqrt(Hz)
+    gyro_bias_random_walk: float = 1.0e-4  # rad/s^2/sqrt(Hz)
     accel_bias_prior: float = 0.05  # m/s^2
     gyro_bias_prior: float = 0.2 * _DEG  # rad/s
     gravity: float = _G  # m/s^2
-    gyro_scale_noise: float = 0.0  # (rad/s/sqrt(Hz)) / (rad/s)
-    accel_scale_noise: float = 0.0  # (m/s^2/sqrt(Hz)) / (m/s^2)
+    gyro_scale_noise: float = 0.01  # (rad/s/sqrt(Hz)) / (rad/s)
+    accel_scale_noise: float = 0.01  # (m/s^2/sqrt(Hz)) / (m/s^2)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():

@@ -3,7 +3,12 @@
 Corner model: a corner ``X`` (world) of a mapped tag projects to
 ``uv = pi(R_cam_imu (R_world_imu^T (X - p_world_imu)) + p_cam_imu)`` through ``T_imu_cam`` and the
 OpenCV plumb_bob camera model ``pi``. Each corner's pixel noise is ``pixel_sigma_px`` inflated
-with range and with the viewing angle of the tag. Tags are gated one by one (chi-square, 8 dof)
+with range and with the viewing angle of the tag. The four corners of a tag also share one
+error that no per-corner noise describes: a scale error of the whole quad (the printed size,
+and the edges of a blurred, low-contrast tag fitted a little inside or outside the true ones:
+quads 0.7 % small on the simulated turbid runs, 0.03 % in clear water). It moves the range,
+not the reprojection residual, so it enters as a correlated term of the tag's 8 x 8 noise,
+``sigma_s^2 j j^T`` with ``j = d(uv)/d(scale)``. Tags are gated one by one (chi-square, 8 dof)
 so one bad tag cannot pull the state, then the whole frame is gated and applied as one update,
 iterated (IEKF) when the correction is large (after an outage).
 """
@@ -32,12 +37,19 @@ _ZERO3 = np.zeros(3)
 class CornerNoise:
     """Pixel noise of one corner: ``sigma = base * (1 + range_m / range_ref_m) / sqrt(max(cos, cos_min))``.
 
-    ``cos`` is the cosine between the tag's normal and the ray to the camera (1 face-on).
+    ``cos`` is the cosine between the tag's normal and the ray to the camera (1 face-on). The
+    tag's shared scale error (see the module docstring) has the 1-sigma
+    ``sqrt(scale_sigma^2 + (edge_px * edge_margin_ref / max(margin, 5) / side_px)^2)``: the
+    print's own tolerance, and an edge offset that grows as the decode's decision margin (the
+    tag's contrast) falls, relative to the tag's side in pixels.
     """
 
     base_px: float = 1.0
     range_ref_m: float = 4.0
     cos_min: float = 0.2
+    scale_sigma: float = 0.002
+    edge_px: float = 0.25
+    edge_margin_ref: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -49,11 +61,13 @@ class CornerObservations:
     obj_world : numpy.ndarray (N, 3)   corner positions in world, m
     img_px : numpy.ndarray (N, 2)      measured pixels (OpenCV convention)
     normal_world : numpy.ndarray (N, 3)  the tag's face normal, per corner
+    margin : numpy.ndarray (N / 4,)    each tag's decision margin (inf when unknown)
     """
 
     obj_world: np.ndarray
     img_px: np.ndarray
     normal_world: np.ndarray
+    margin: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -63,7 +77,7 @@ class CornerObservations:
 def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservations:
     """Match detections (``.id``, ``.corners_px`` (4, 2) TL,TR,BR,BL) to the tag map; unknown ids dropped."""
     geometry = tag_geometry(tagmap)
-    obj, img, nrm, ids = [], [], [], []
+    obj, img, nrm, ids, margin = [], [], [], [], []
     for d in detections:
         g = geometry.get(int(d.id))
         if g is None or int(d.id) in ids:
@@ -72,9 +86,11 @@ def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservati
         obj.append(g[0])
         nrm.append(g[1])
         img.append(np.asarray(d.corners_px, float).reshape(4, 2))
+        margin.append(float(getattr(d, "decision_margin", np.inf)))
     if not obj:
-        return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)))
-    return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm))
+        return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0))
+    return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm),
+                              np.array(margin))
 
 
 def predict_corners(
@@ -118,6 +134,29 @@ def corner_sigmas(x: NominalState, T_imu_cam: Pose, obs: CornerObservations, p_c
     rng = np.linalg.norm(ray, axis=1)
     cosv = np.abs(np.sum(ray * obs.normal_world, axis=1)) / np.maximum(rng, 1e-9)
     return noise.base_px * (1.0 + rng / noise.range_ref_m) / np.sqrt(np.maximum(cosv, noise.cos_min))
+
+
+def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray, noise: CornerNoise) -> np.ndarray:
+    """Each tag's 8 x 8 pixel noise (T, 8, 8): the corners' own ``sig**2`` on the diagonal plus the
+    shared scale term ``sigma_s^2 j j^T`` (module docstring).
+
+    ``j`` follows from the position block of ``H``: the corners move with the scale as the IMU
+    would move the other way, ``d(uv)/ds = -H_p (X - X_centre)``.
+    """
+    n_t = obs.n // 4
+    X = obs.obj_world.reshape(n_t, 4, 3)
+    dX = X - X.mean(axis=1, keepdims=True)  # (T, 4, 3)
+    Hp = H[:, P_SL].reshape(n_t, 4, 2, 3)
+    j = -np.einsum("tcij,tcj->tci", Hp, dX).reshape(n_t, 8)
+    img = obs.img_px.reshape(n_t, 4, 2)
+    side = np.mean(np.linalg.norm(np.roll(img, -1, axis=1) - img, axis=2), axis=1)  # px
+    margin = obs.margin if obs.margin is not None and len(obs.margin) == n_t else np.full(n_t, np.inf)
+    edge = noise.edge_px * noise.edge_margin_ref / np.maximum(margin, 5.0)
+    s2 = noise.scale_sigma**2 + (edge / np.maximum(side, 1.0)) ** 2
+    blocks = s2[:, None, None] * j[:, :, None] * j[:, None, :]
+    k8 = np.arange(8)
+    blocks[:, k8, k8] += np.repeat(sig.reshape(n_t, 4) ** 2, 2, axis=1)
+    return blocks
 
 
 @dataclass(frozen=True)
@@ -185,9 +224,8 @@ def tag_corner_update(
     # Per-tag gate: each tag's 8 x 8 innovation covariance (rows u, v of its 4 corners), in one batch.
     front = np.flatnonzero(keep)
     Hb = H.reshape(n_all, 8, DIM)[front]
-    Sb = Hb @ P @ Hb.transpose(0, 2, 1)
-    k8 = np.arange(8)
-    Sb[:, k8, k8] += np.repeat(sig.reshape(n_all, 4)[front] ** 2, 2, axis=1)
+    Rb_all = tag_noise_blocks(obs, H, sig, noise)
+    Sb = Hb @ P @ Hb.transpose(0, 2, 1) + Rb_all[front]
     rb = r_all.reshape(n_all, 8)[front]
     try:
         nis_b = np.einsum("ti,ti->t", rb, np.linalg.solve(Sb, rb[..., None])[..., 0])
@@ -202,13 +240,17 @@ def tag_corner_update(
     corners = np.repeat(keep, 4)
     rows = np.repeat(keep, 8)
     H0, r0 = H[rows], r_all[rows]
-    Rm = np.diag(np.repeat(sig[corners], 2) ** 2)
     n_tags = int(keep.sum())
+    Rb = Rb_all[keep]
+    Rm = np.zeros((8 * n_tags, 8 * n_tags))
+    for i in range(n_tags):
+        Rm[8 * i:8 * i + 8, 8 * i:8 * i + 8] = Rb[i]
+    Rm_inv = _block_diag_inverse(Rb)
     n_corners = 4 * n_tags
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
-        res = ekf_update(np.zeros(DIM), P, H0, r0, Rm)
+        res = ekf_update(np.zeros(DIM), P, H0, r0, Rm, R_inv=Rm_inv)
     except np.linalg.LinAlgError:
         return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms, tag_nis=nis_b)
     if res.nis > gate:
@@ -225,7 +267,7 @@ def tag_corner_update(
         r_i = (img_k - uv_i).reshape(-1)
         d_i = difference(xi, x)
         try:
-            res_i = ekf_update(np.zeros(DIM), P, H_i, r_i + H_i @ d_i, Rm)
+            res_i = ekf_update(np.zeros(DIM), P, H_i, r_i + H_i @ d_i, Rm, R_inv=Rm_inv)
         except np.linalg.LinAlgError:
             break
         step = np.linalg.norm(res_i.x[:9] - dx[:9])
@@ -236,6 +278,16 @@ def tag_corner_update(
     P_post = reset_covariance(P_post, dx[TH_SL])
     return TagUpdate(True, "ok", x_post, P_post, n_tags, n_corners, n_rej, rms, res.mahalanobis,
                      float(np.sqrt(gate)), r0, it, nis_b)
+
+
+def _block_diag_inverse(blocks: np.ndarray) -> np.ndarray:
+    """The inverse of the block-diagonal matrix of ``blocks`` (T, 8, 8), as a dense (8T, 8T)."""
+    inv = np.linalg.inv(blocks)
+    n = blocks.shape[0]
+    out = np.zeros((8 * n, 8 * n))
+    for i in range(n):
+        out[8 * i:8 * i + 8, 8 * i:8 * i + 8] = inv[i]
+    return out
 
 
 def tag_pose_update(
