@@ -81,7 +81,7 @@ def pose_text(estimate: dict | None, label: str = "fused") -> list[str]:
     lines = [f"{label}: x {p[0]:+.3f}  y {p[1]:+.3f}  z {p[2]:+.3f} m"]
     rpy = estimate.get("rpy_deg")
     if rpy is None and estimate.get("orientation_wxyz") is not None:
-        from fusion.geometry import quat_to_rotmat, rotmat_to_rpy
+        from core.geometry import quat_to_rotmat, rotmat_to_rpy
 
         R = quat_to_rotmat(np.asarray(estimate["orientation_wxyz"], float))
         rpy = [math.degrees(v) for v in rotmat_to_rpy(R)]

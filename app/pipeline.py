@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Frame, ImuSample, Rig
+from core.geometry import Pose
+from core.samples import Frame, ImuSample
+from drivers.sources import Rig
 from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
-from fusion.geometry import Pose
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 

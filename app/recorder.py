@@ -28,9 +28,9 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from calibration_store.schema import Calibration, TagMap
+from core.geometry import Pose
+from core.samples import Frame, ImuSample
 from drivers import recording_format as rf
-from drivers.sources import Frame, ImuSample
-from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 

@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Frame, ImuSample, RateMeter, Rig
+from core.geometry import rotation_angle, rotmat_to_rpy
+from core.samples import Frame, ImuSample
+from drivers.sources import RateMeter, Rig
 from fusion.detect import Detection
-from fusion.geometry import rotation_angle, rotmat_to_rpy
 
 from .pipeline import FrameResult, Pipeline, PipelineOptions
 

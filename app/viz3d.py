@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from fusion.geometry import quat_to_rotmat, rotmat_to_quat
+from core.geometry import quat_to_rotmat, rotmat_to_quat
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,8 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from fusion.geometry import Pose, quat_normalize
+from core.errors import SeaposeError
+from core.geometry import Pose, quat_normalize
 
 CALIBRATION_SCHEMA = "seapose.calibration/1"
 TAGMAP_SCHEMA = "seapose.tagmap/1"
@@ -28,7 +29,7 @@ DEFAULT_K = ((620.48, 0.0, 310.75), (0.0, 619.31, 235.32), (0.0, 0.0, 1.0))
 DEFAULT_DIST = (-0.28, 0.09, 0.0005, -0.0003, -0.012)
 
 
-class SchemaError(ValueError):
+class SchemaError(SeaposeError, ValueError):
     """A calibration or tag-map document is malformed; ``field`` names where."""
 
     def __init__(self, field_name: str, problem: str):

@@ -1,6 +1,6 @@
 """Camera capture: the Pi HQ camera (picamera2/libcamera), a V4L2 device (OpenCV) or a video file.
 
-``open_camera(spec, ...)`` returns a ``CameraSource`` (a ``drivers.sources.FrameSource``):
+``open_camera(spec, ...)`` returns a ``CameraSource`` (a ``core.samples.FrameSource``):
 a background thread grabs frames from a backend into a short queue (the oldest frame is
 dropped if the reader falls behind), flips them, stamps them on the monotonic clock at
 the exposure midpoint (the sensor's timestamp when the device gives one) and counts
@@ -25,8 +25,9 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from core.samples import Frame
 from drivers.errors import DeviceNotFound, TransportError
-from drivers.sources import Frame, RateMeter
+from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)
 

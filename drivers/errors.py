@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from core.errors import SeaposeError
 
-class DriverError(Exception):
+
+class DriverError(SeaposeError):
     """Base of every error a sensor driver raises."""
 
 

@@ -8,7 +8,7 @@ import threading
 from collections.abc import Iterator
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Event, FrameSource, ImuSource
+from core.samples import Event, FrameSource, ImuSource
 
 log = logging.getLogger(__name__)
 

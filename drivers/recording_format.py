@@ -32,9 +32,9 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame as PbPoseInFra
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from calibration_store.schema import Calibration, CameraCalibration, SchemaError, TagMap
-from drivers.registry import SourceError
-from drivers.sources import ImuSample
-from fusion.geometry import Pose
+from core.errors import SourceError
+from core.geometry import Pose
+from core.samples import ImuSample
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ WORLD_FRAME_ID = "world"
 class RecordingError(SourceError):
     """A file is not a readable seapose recording; the message says what is missing or wrong.
 
-    A ``drivers.registry.SourceError`` (so ``--source replay:FILE`` refusals are reported
+    A ``core.errors.SourceError`` (so ``--source replay:FILE`` refusals are reported
     like any unusable source), hence also a ``ValueError``.
     """
 

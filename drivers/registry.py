@@ -11,13 +11,10 @@ from __future__ import annotations
 import logging
 
 from calibration_store.schema import Calibration, TagMap
+from core.errors import SourceError
 from drivers.sources import Rig
 
 log = logging.getLogger(__name__)
-
-
-class SourceError(ValueError):
-    """An unknown or unusable ``--source``."""
 
 
 def parse_source(spec: str) -> tuple[str, str | None]:

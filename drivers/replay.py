@@ -31,9 +31,9 @@ from mcap.records import Channel, Chunk, Header, Message, Schema
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 from calibration_store.schema import Calibration, TagMap
+from core.geometry import Pose, quat_from_rotvec, quat_mul, quat_normalize, quat_to_rotvec
+from core.samples import Event, Frame
 from drivers import recording_format as rf
-from drivers.sources import Event, Frame
-from fusion.geometry import Pose, quat_from_rotvec, quat_mul, quat_normalize, quat_to_rotvec
 
 log = logging.getLogger(__name__)
 

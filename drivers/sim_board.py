@@ -25,9 +25,9 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import Calibration, CameraCalibration, TagMap
-from drivers.sources import Frame
-from fusion.camera_calibration import BoardSpec
-from fusion.geometry import Pose, exp_so3, log_so3
+from core.board import BoardSpec
+from core.geometry import Pose, exp_so3, log_so3
+from core.samples import Frame
 
 log = logging.getLogger(__name__)
 

@@ -15,10 +15,10 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 
+from core.samples import Event, Frame, ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
-from drivers.sources import Event, Frame, ImuSample
 
 log = logging.getLogger(__name__)
 

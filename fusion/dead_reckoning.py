@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.geometry import Pose
+from core.geometry import Pose
 from fusion.propagate import propagate_nominal, readings_at
 from fusion.state import NominalState
 

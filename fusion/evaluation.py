@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fusion.geometry import Pose, rotation_angle
+from core.geometry import Pose, rotation_angle
 
 log = logging.getLogger(__name__)
 

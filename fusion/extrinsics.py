@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calibration_store.schema import Extrinsics
-from fusion.geometry import Pose, log_so3, skew
+from core.geometry import Pose, log_so3, skew
 
 log = logging.getLogger(__name__)
 

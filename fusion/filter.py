@@ -19,8 +19,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Extrinsics, TagMap
+from core.geometry import Pose, skew
 from fusion.ekf import ekf_update
-from fusion.geometry import Pose, skew
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate, propagate_nominal, readings_at
 from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
@@ -705,7 +705,7 @@ class PoseFilter:
 # ---------------------------------------------------------------------- benchmark
 def _bench_setup():
     from calibration_store.schema import Tag
-    from fusion.geometry import rpy_to_rotmat
+    from core.geometry import rpy_to_rotmat
 
     camera = CameraCalibration()
     R_face = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # tag normal along -y (faces the camera)

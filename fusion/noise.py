@@ -6,9 +6,11 @@ import logging
 import math
 from dataclasses import asdict, dataclass
 
+from core.units import GRAVITY_M_S2
+
 log = logging.getLogger(__name__)
 
-_G = 9.80665
+_G = GRAVITY_M_S2
 _DEG = math.pi / 180.0
 
 

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from fusion.geometry import exp_so3, skew
+from core.geometry import exp_so3, skew
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState
 

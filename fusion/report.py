@@ -12,8 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from core.geometry import Pose  # noqa: E402
 from fusion.evaluation import _position_cov, hold, outage_windows  # noqa: E402
-from fusion.geometry import Pose  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.geometry import Pose, exp_so3, log_so3, quat_mul, quat_normalize, quat_to_rotmat, skew
+from core.geometry import Pose, exp_so3, log_so3, quat_mul, quat_normalize, quat_to_rotmat, skew
 
 log = logging.getLogger(__name__)
 

@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
+from core.geometry import Pose, skew
 from fusion.detect import Detection
-from fusion.geometry import Pose, skew
 from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)

@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
+from core.geometry import Pose
 from fusion.detect import Detection, DetectorOptions, TagDetector
-from fusion.geometry import Pose
 
 
 @dataclass(frozen=True)

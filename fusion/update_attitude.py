@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
+from core.geometry import log_so3, quat_to_rotmat, skew
 from fusion.ekf import chi2_gate, ekf_update
-from fusion.geometry import log_so3, quat_to_rotmat, skew
 from fusion.state import DIM, TH_SL, NominalState, inject, reset_covariance
 from fusion.update_tags import TagUpdate
 

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
+from core.geometry import Pose, log_so3, skew
 from fusion.ekf import chi2_gate, ekf_update
-from fusion.geometry import Pose, log_so3, skew
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
 from fusion.tag_geometry import tag_geometry
 

@@ -21,7 +21,7 @@ from app.openapi import operation
 from app.streams import _clean, jpeg_response, mjpeg_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
-from fusion.camera_calibration import BoardSpec
+from core.board import BoardSpec
 
 log = logging.getLogger(__name__)
 

@@ -42,8 +42,8 @@ def add_arguments(p) -> None:
 
 
 def _frames(scenario: str, seconds: float, seed: int, water: bool | None = None):
+    from core.samples import Frame
     from drivers.sim.rig import SimRig
-    from drivers.sources import Frame
 
     rig = SimRig(scenario, seed=seed, duration_s=seconds, realtime=False, water=water)
     t0 = time.perf_counter()

@@ -14,9 +14,9 @@ import cv2
 from calibration_store.ros_yaml import save_ost_yaml
 from calibration_store.schema import CameraCalibration
 from calibration_store.store import CalibrationStore, StoreError
+from core.board import BoardSpec
 from fusion.camera_calibration import (
     STD_NAMES,
-    BoardSpec,
     CalibrationError,
     CalibrationResult,
     calibrate,

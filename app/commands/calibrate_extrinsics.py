@@ -37,8 +37,8 @@ def collect(path: str | Path, min_tags: int = 1, max_ambiguity: float = 0.3):
     -------
     (t_imu_ns (N,), gyro (N, 3), t_cam_ns (M,), R_world_cam list (M,) of (3, 3) or None, calibration)
     """
+    from core.samples import Frame
     from drivers.replay import ReplayRig
-    from drivers.sources import Frame
     from fusion.detect import DetectorOptions, TagDetector
     from fusion.tag_pose import estimate_camera_pose
 
@@ -64,8 +64,8 @@ def collect(path: str | Path, min_tags: int = 1, max_ambiguity: float = 0.3):
 
 def run(args) -> int:
     from calibration_store.store import CalibrationStore
+    from core.geometry import log_so3
     from fusion.extrinsics import ExtrinsicsError, estimate_extrinsics
-    from fusion.geometry import log_so3
 
     path = Path(args.recording)
     if not path.is_file():

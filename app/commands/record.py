@@ -53,10 +53,10 @@ def run(args) -> int:
     from app.exporters.tum import tum_line
     from app.pipeline import Pipeline
     from app.recorder import Recorder, RecorderError
+    from core.errors import SourceError
+    from core.samples import Frame
     from drivers import recording_format as rf
     from drivers.errors import DriverError
-    from drivers.registry import SourceError
-    from drivers.sources import Frame
 
     if not args.duration > 0:
         print("seapose record: --duration must be > 0", file=sys.stderr)

@@ -155,8 +155,8 @@ def build(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from app.config import ConfigError
     from app.server import create_wsgi_server
+    from core.errors import SourceError
     from drivers.errors import DriverError
-    from drivers.registry import SourceError
 
     try:
         app, runtime, viz, cfg = build(args)

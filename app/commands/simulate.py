@@ -62,7 +62,7 @@ def run(args) -> int:
 
 def write_sim_events(rig, rec) -> None:
     """Every event of ``rig`` into ``rec``, with ground truth at each frame and IMU sample."""
-    from drivers.sources import Frame
+    from core.samples import Frame
 
     truth = getattr(rig, "ground_truth", None)
     for event in rig.events():

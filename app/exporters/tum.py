@@ -5,9 +5,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from core.geometry import Pose
 from drivers import recording_format as rf
 from drivers.replay import Recording
-from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 

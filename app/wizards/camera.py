@@ -26,10 +26,10 @@ import numpy as np
 
 from app.wizards import save_calibration_parts
 from calibration_store.schema import Calibration, CameraCalibration
-from drivers.sources import Frame
+from core.board import BoardSpec
+from core.samples import Frame
 from fusion.camera_calibration import (
     NOVELTY_L1,
-    BoardSpec,
     BoardView,
     CalibrationError,
     CalibrationResult,

@@ -19,11 +19,12 @@ from dataclasses import replace
 import numpy as np
 
 from app.wizards import save_calibration_parts
-from fusion.geometry import quat_conj, quat_mul, quat_normalize
+from core.geometry import quat_conj, quat_mul, quat_normalize
+from core.units import GRAVITY_M_S2
 
 log = logging.getLogger(__name__)
 
-G = 9.80665
+G = GRAVITY_M_S2
 FACES = ("+x", "-x", "+y", "-y", "+z", "-z")  # the imu axis that points up
 _FACE_AXES = {"+x": (0, 1.0), "-x": (0, -1.0), "+y": (1, 1.0), "-y": (1, -1.0),
               "+z": (2, 1.0), "-z": (2, -1.0)}

@@ -23,11 +23,11 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.driver import BNO055
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.errors import DriverError
-from drivers.sources import CalibLevels, ImuSample
 
 log = logging.getLogger(__name__)
 

@@ -19,6 +19,7 @@ import numpy as np
 import serial
 
 from calibration_store.schema import axis_map_problem
+from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
 from drivers.errors import (
@@ -32,7 +33,6 @@ from drivers.errors import (
     ReplyTimeout,
     TransportError,
 )
-from drivers.sources import CalibLevels, ImuSample
 
 log = logging.getLogger(__name__)
 

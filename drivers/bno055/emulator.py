@@ -47,9 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration_store.schema import axis_map_problem
+from core.geometry import quat_to_rotmat, rotmat_to_quat
+from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import registers as reg
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import quat_to_rotmat, rotmat_to_quat
 
 log = logging.getLogger(__name__)
 

@@ -29,13 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration_store.schema import Extrinsics
+from core.geometry import exp_so3, rotmat_to_quat, rpy_to_rotmat
+from core.samples import CalibLevels, ImuSample
+from core.units import GRAVITY_M_S2
 from drivers.sim.trajectory import Trajectory
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import exp_so3, rotmat_to_quat, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 
-G = 9.81  # m/s^2, gravity magnitude of the simulated world (world z up)
+G = GRAVITY_M_S2  # m/s^2, gravity magnitude of the simulated world (world z up), the filter's too
 G_WORLD = np.array([0.0, 0.0, -G])
 _WALK_STEP_S = 1.0  # grid of the bias random walk
 _WALK_BLOCK = 1024  # grid points per seeded block
@@ -72,7 +73,7 @@ class ImuNoiseParams:
         quaternion 2^-14, temperature 1 deg C).
     """
 
-    accel_noise_density: float = 150e-6 * 9.80665
+    accel_noise_density: float = 150e-6 * GRAVITY_M_S2
     gyro_noise_density: float = float(np.deg2rad(0.014))
     accel_bias_sigma: float = 0.04
     gyro_bias_sigma: float = float(np.deg2rad(0.1))

@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration
+from core.geometry import Pose
 from drivers.sim.water import WaterOptions, apply_water
-from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 

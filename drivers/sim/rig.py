@@ -23,11 +23,12 @@ from collections.abc import Iterator
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
+from core.geometry import Pose
+from core.samples import Event, Frame
 from drivers.sim.imu_model import ImuModel, ImuNoiseParams
 from drivers.sim.render import render_planes
 from drivers.sim.scenarios import Scenario, get_scenario
-from drivers.sources import Event, Frame, RateMeter
-from fusion.geometry import Pose
+from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)
 

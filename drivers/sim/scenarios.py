@@ -23,6 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose, rpy_to_rotmat
 from drivers.sim.render import TexturedPlane
 from drivers.sim.trajectory import (
     R_BODY_CAM_DOWN,
@@ -36,7 +37,6 @@ from drivers.sim.trajectory import (
 )
 from drivers.sim.water import MURKY, WaterOptions
 from drivers.sim.world import tag_planes, textured_rect
-from fusion.geometry import Pose, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 

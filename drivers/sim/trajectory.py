@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from fusion.geometry import Pose, rpy_to_rotmat
+from core.geometry import Pose, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 

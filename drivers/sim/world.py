@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose
 from drivers.sim.render import TexturedPlane, camera_model
-from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 

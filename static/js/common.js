@@ -115,7 +115,7 @@ const Seapose = {
     return (v === null || v === undefined || Number.isNaN(v)) ? "–" : Number(v).toFixed(digits);
   },
   deg(rad) { return rad * 180 / Math.PI; },
-  // roll, pitch, yaw (deg) of q = [w, x, y, z] (ZYX, as fusion.geometry.rotmat_to_rpy).
+  // roll, pitch, yaw (deg) of q = [w, x, y, z] (ZYX, as core.geometry.rotmat_to_rpy).
   quatToRpyDeg(q) {
     const [w, x, y, z] = q;
     const roll = Math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y));

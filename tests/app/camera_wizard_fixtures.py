@@ -91,8 +91,8 @@ class BoardRuntime:
 def quick_camera(board=None, *, seed: int = 1, hold: int = 4, move: int = 4, **kw) -> SimBoardCamera:
     """The simulated camera over the operator script with short holds (a still board gives one
     sample on its second frame; the rest are 'too similar' rejections), not paced in real time."""
+    from core.board import BoardSpec
     from drivers.sim_board import operator_script
-    from fusion.camera_calibration import BoardSpec
 
     board = board or BoardSpec()
     script = operator_script(board, TRUE_CAMERA, seed=seed, hold=hold, move=move)

@@ -11,7 +11,7 @@ import numpy as np
 
 from app.commands import doctor as doctor_cmd
 from calibration_store.schema import Calibration, CameraCalibration, ImuCalibration, Tag, TagMap
-from fusion.geometry import Pose
+from core.geometry import Pose
 
 BOOT_FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "boot"
 USERS = {"bookworm-good": "pi", "bookworm-fresh": "pi", "bookworm-broken": "pi",

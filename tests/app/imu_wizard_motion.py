@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import exp_so3, rotmat_to_quat
+from core.geometry import exp_so3, rotmat_to_quat
+from core.samples import CalibLevels, ImuSample
 
 G = 9.81
 # R_E_imu with the named imu axis pointing up (E: z up)

@@ -11,7 +11,7 @@ from camera_wizard_fixtures import START_CAMERA, TRUE_CAMERA, BoardRuntime, quic
 
 from app.server import create_app
 from calibration_store.store import CalibrationStore
-from fusion.camera_calibration import BoardSpec
+from core.board import BoardSpec
 
 TOKEN = "camera-wizard-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

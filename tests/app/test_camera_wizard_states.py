@@ -11,9 +11,9 @@ import pytest
 
 from app.wizards.camera import CameraWizard, WizardError, WizardOptions
 from calibration_store.schema import Calibration
+from core.board import BoardSpec
+from core.samples import Frame
 from drivers.sim_board import SimBoardCamera
-from drivers.sources import Frame
-from fusion.camera_calibration import BoardSpec
 
 
 class StillRuntime:

@@ -17,7 +17,7 @@ import replay_fixtures as fx  # noqa: E402
 from app.cli import main  # noqa: E402
 from app.recorder import Recorder  # noqa: E402
 from calibration_store.schema import Calibration  # noqa: E402
-from drivers.sources import Frame  # noqa: E402
+from core.samples import Frame  # noqa: E402
 
 
 def _tag_image(tag_id: int, shift: int) -> np.ndarray:

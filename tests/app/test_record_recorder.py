@@ -17,8 +17,8 @@ import replay_fixtures as fx  # noqa: E402
 from app import recorder as recorder_mod  # noqa: E402
 from app.recorder import Recorder, RecorderError  # noqa: E402
 from calibration_store.schema import Calibration  # noqa: E402
+from core.samples import ImuSample  # noqa: E402
 from drivers.replay import ReplayRig  # noqa: E402
-from drivers.sources import ImuSample  # noqa: E402
 
 
 def _imu(k: int) -> ImuSample:

@@ -18,7 +18,7 @@ from live_server_fixtures import free_port
 
 from app.recorder import Recorder
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import CalibLevels, Frame, ImuSample
+from core.samples import CalibLevels, Frame, ImuSample
 
 ROOT = Path(__file__).resolve().parents[2]
 

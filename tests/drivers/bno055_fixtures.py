@@ -9,10 +9,10 @@ from collections.abc import Iterator
 import numpy as np
 import serial
 
+from core.geometry import quat_from_rotvec, quat_to_rotmat
+from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import quat_from_rotvec, quat_to_rotmat
 
 FAST_BOOT_S = 0.05      # most tests do not need the chip's 650 ms boot
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from app.recorder import Recorder
 from calibration_store.schema import Calibration, Tag, TagMap
-from drivers.sources import Frame, ImuSample
-from fusion.geometry import Pose, exp_so3
+from core.geometry import Pose, exp_so3
+from core.samples import Frame, ImuSample
 
 IMU_PERIOD_NS = 10_000_000  # 100 Hz
 FRAME_EVERY = 4  # a frame every 4th IMU sample (25 Hz)

@@ -11,9 +11,9 @@ import pytest
 
 from calibration_store.schema import Calibration, ImuCalibration
 from calibration_store.store import CalibrationStore
+from core.samples import ImuSource
 from drivers.bno055 import registers as reg
 from drivers.bno055.live import LiveImuSource
-from drivers.sources import ImuSource
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import Calibration, ImuCalibration, TagMap
+from core.samples import Frame, ImuSample
 from drivers.sim_uart import SimUartRig
-from drivers.sources import Frame, ImuSample, Rig
+from drivers.sources import Rig
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import drivers.camera as camera_mod
+from core.samples import FrameSource
 from drivers.camera import CameraNotFound, CameraSource, open_camera
 from drivers.errors import DeviceNotFound, TransportError
-from drivers.sources import FrameSource
 
 W, H, N = 64, 48, 12
 

@@ -12,9 +12,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import replay_fixtures as fx  # noqa: E402
 
+from core.samples import Frame, ImuSample  # noqa: E402
 from drivers.recording_format import RecordingError  # noqa: E402
 from drivers.replay import ReplayRig, describe_recording  # noqa: E402
-from drivers.sources import Frame, ImuSample  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import Extrinsics
+from core.geometry import Pose, log_so3, quat_to_rotmat, rotation_angle, rpy_to_rotmat
 from drivers.sim.imu_model import G, ImuModel, ImuNoiseParams
 from drivers.sim.scenarios import get_scenario
 from drivers.sim.trajectory import R_BODY_CAM_DOWN, BodyTrajectory, SineSum
-from fusion.geometry import Pose, log_so3, quat_to_rotmat, rotation_angle, rpy_to_rotmat
 
 T0 = 1_000_000_000
 IDENTITY_MOUNT = Extrinsics(T_imu_cam=Pose.identity())

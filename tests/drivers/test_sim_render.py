@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose, rpy_to_rotmat
 from drivers.sim.render import TexturedPlane, camera_model, render_planes
 from drivers.sim.scenarios import R_WORLD_WALLTAG, get_scenario
 from drivers.sim.water import WaterOptions
 from drivers.sim.world import project_points, tag_bitmap, tag_planes, visible_tags
 from fusion.detect import TagDetector
-from fusion.geometry import Pose, rpy_to_rotmat
 
 # camera at y = -d looking at the wall y = 0 (+y), image down = world -z
 R_WORLD_CAM_WALL = R_WORLD_WALLTAG @ np.diag([1.0, -1.0, -1.0])
@@ -187,7 +187,7 @@ def test_bad_planes():
 
 
 def test_any_pose_renders_without_error():
-    from fusion.geometry import exp_so3
+    from core.geometry import exp_so3
 
     cam = CameraCalibration()
     sc = get_scenario("tank")

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import Calibration, Extrinsics
+from core.geometry import Pose, rpy_to_rotmat
+from core.samples import Frame, ImuSample
 from drivers.sim.rig import T0_NS, SimRig
-from drivers.sources import Frame, ImuSample, Rig
-from fusion.geometry import Pose, rpy_to_rotmat
+from drivers.sources import Rig
 
 
 def _split(events):

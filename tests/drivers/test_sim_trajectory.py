@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.geometry import log_so3, rpy_to_rotmat
 from drivers.sim.scenarios import SCENARIOS, get_scenario
 from drivers.sim.trajectory import R_BODY_CAM_DOWN, BodyTrajectory, SineSum, euler_body_rates
-from fusion.geometry import log_so3, rpy_to_rotmat
 
 H = 1e-4  # s, finite-difference step
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Extrinsics, Tag, TagMap
-from fusion.geometry import Pose, rpy_to_rotmat
+from core.geometry import Pose, rpy_to_rotmat
 from fusion.tag_pose import estimate_camera_pose
 
 G = 9.80665
@@ -119,7 +119,7 @@ def make_events(sc: Scenario, camera: CameraCalibration | None = None, tagmap: T
         acc = traj.specific_force(t) + ba + rng.normal(0, sc.accel_noise / math.sqrt(dt), 3)
         q = None
         if sc.with_quat:
-            from fusion.geometry import rotmat_to_quat
+            from core.geometry import rotmat_to_quat
             R_E_world = rpy_to_rotmat(0.0, 0.0, 0.7)  # chip's earth frame: yaw off by 0.7 rad
             q = rotmat_to_quat(R_E_world @ traj.R(t))
         imu.append((int(round(t * 1e9)), Sample(int(round(t * 1e9)), acc, gyro, q)))

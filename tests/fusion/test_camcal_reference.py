@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from fusion.camera_calibration import BoardSpec, CalibrationError, calibrate, detect_board
+from core.board import BoardSpec
+from fusion.camera_calibration import CalibrationError, calibrate, detect_board
 
 # README of shared/data/opencv-chessboard-9x6
 REF = {"rms": 0.196, "fx": 532.8, "fy": 532.9, "cx": 342.5, "cy": 233.9}

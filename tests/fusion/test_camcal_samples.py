@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import CameraCalibration
+from core.board import BoardSpec
 from drivers.sim_board import SimBoardCamera, operator_script, pose_looking_at
 from fusion.camera_calibration import (
-    BoardSpec,
     BoardView,
     CoverageGoal,
     CoverageMap,

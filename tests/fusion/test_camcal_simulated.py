@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import CameraCalibration
+from core.board import BoardSpec
 from drivers.sim_board import SimBoardCamera
-from fusion.camera_calibration import BoardSpec, calibrate, detect_board
+from fusion.camera_calibration import calibrate, detect_board
 
 CAM = CameraCalibration()  # thesis K with a wide-angle distortion
 

@@ -11,8 +11,8 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from calibration_store.schema import CameraCalibration, Extrinsics
+from core.geometry import Pose, exp_so3, log_so3
 from fusion.ekf import chi2_gate, ekf_update
-from fusion.geometry import Pose, exp_so3, log_so3
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate
 from fusion.state import DIM, NominalState, difference, inject

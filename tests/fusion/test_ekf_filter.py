@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.geometry import Pose, rotation_angle
 from fusion.filter import FilterOptions, PoseFilter
-from fusion.geometry import Pose, rotation_angle
 from fusion.tag_pose import TagPoseResult
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -6,15 +6,15 @@ import math
 
 import numpy as np
 
+from core.geometry import rotation_angle
 from drivers.sim import rig as sim_rig  # noqa: E402
 from fusion.detect import DetectorOptions, TagDetector
 from fusion.filter import FilterOptions, PoseFilter
-from fusion.geometry import rotation_angle
 from fusion.tag_pose import estimate_camera_pose
 
 
 def test_short_tank_run_is_accurate_and_consistent():
-    from drivers.sources import Frame
+    from core.samples import Frame
 
     rig = sim_rig.SimRig("tank", seed=5, duration_s=3.0)
     det = TagDetector(DetectorOptions())

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from core.geometry import Pose, exp_so3
 from fusion.evaluation import evaluate, hold, outage_windows
-from fusion.geometry import Pose, exp_so3
 from fusion.report import write_report
 
 

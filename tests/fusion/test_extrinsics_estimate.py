@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import Extrinsics
+from core.geometry import exp_so3, log_so3, rpy_to_rotmat
 from fusion.extrinsics import ExtrinsicsError, camera_rates, estimate_extrinsics
-from fusion.geometry import exp_so3, log_so3, rpy_to_rotmat
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ekf_truth_harness import Trajectory  # noqa: E402

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.geometry import Pose
 from fusion.dead_reckoning import DeadReckoner
 from fusion.filter import FilterOptions, PoseFilter
-from fusion.geometry import Pose
 from fusion.state import DIM, NominalState
 from fusion.update_tags import CornerNoise, corner_observations, tag_corner_update
 

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose, exp_so3, rotation_angle, rpy_to_rotmat
 from fusion.detect import Detection
-from fusion.geometry import Pose, exp_so3, rotation_angle, rpy_to_rotmat
 from fusion.tag_pose import estimate_camera_pose
 
 

@@ -3,9 +3,9 @@ whenever the prediction cannot be trusted."""
 
 import numpy as np
 
-from drivers.sources import Frame
+from core.geometry import Pose
+from core.samples import Frame
 from fusion.detect import DetectorOptions, TagDetector
-from fusion.geometry import Pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 

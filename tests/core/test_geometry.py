@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fusion import geometry as g
+from core import geometry as g
 
 
 def random_rotvecs(n=50, seed=0):
