@@ -22,17 +22,8 @@ from calibration_store.schema import axis_map_problem
 from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
-from drivers.errors import (
-    Bno055Error,
-    BusOverRun,
-    CalibrationRejected,
-    ChipReset,
-    DeviceNotFound,
-    DriverError,
-    FramingError,
-    ReplyTimeout,
-    TransportError,
-)
+from drivers.bno055.errors import Bno055Error, CalibrationRejected, ChipReset
+from drivers.errors import BusOverRun, DeviceNotFound, DriverError, FramingError, ReplyTimeout, TransportError
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,8 @@ import time
 from core.samples import ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.driver import BNO055, check_axis_remap
-from drivers.errors import CalibrationRejected, ChipReset, DriverError, ReplyTimeout, TransportError
+from drivers.bno055.errors import CalibrationRejected, ChipReset
+from drivers.errors import DriverError, ReplyTimeout, TransportError
 from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)

@@ -12,15 +12,8 @@ import pytest
 
 from drivers.bno055 import registers as reg
 from drivers.bno055.driver import BNO055
-from drivers.errors import (
-    Bno055Error,
-    BusOverRun,
-    CalibrationRejected,
-    ChipReset,
-    DeviceNotFound,
-    ReplyTimeout,
-    TransportError,
-)
+from drivers.bno055.errors import Bno055Error, CalibrationRejected, ChipReset
+from drivers.errors import BusOverRun, DeviceNotFound, ReplyTimeout, TransportError
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -7,7 +7,8 @@ import serial
 
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
-from drivers.errors import Bno055Error, BusOverRun, FramingError, ReplyTimeout, TransportError
+from drivers.bno055.errors import Bno055Error
+from drivers.errors import BusOverRun, FramingError, ReplyTimeout, TransportError
 
 
 class ScriptedPort:
