@@ -22,8 +22,7 @@ from core.geometry import rotation_angle, rotmat_to_rpy
 from core.samples import Frame, ImuSample
 from drivers.sources import RateMeter, Rig
 from fusion.detect import Detection
-
-from .pipeline import FrameResult, Pipeline, PipelineOptions
+from fusion.pipeline import FrameResult, Pipeline, PipelineOptions
 
 log = logging.getLogger(__name__)
 
@@ -387,7 +386,7 @@ class Runtime:
         self._pipeline = Pipeline(self.calibration, tagmap, self.options.pipeline)
 
     def start_recording(self, path: str | Path) -> dict:
-        from .recorder import Recorder
+        from drivers.recording.writer import Recorder
 
         if self._recorder is not None and not self._recorder.active:
             self.stop_recording()  # it stopped on its own (disk low, write error): clear it

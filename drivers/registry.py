@@ -57,7 +57,7 @@ def open_rig(
         return SimUartRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
                           calibration=calibration)
     if kind == "replay":
-        from drivers.replay import ReplayRig
+        from drivers.recording.replay import ReplayRig
 
         return ReplayRig(arg, speed=1.0 if realtime else None)
     # live

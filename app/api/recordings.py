@@ -52,7 +52,7 @@ def _current_path(rt) -> Path | None:
 @_require_token
 def start_recording():
     """Start recording the live pipeline: body ``{"name": "dive1"}`` (optional; default a UTC stamp)."""
-    from app.recorder import RecorderError
+    from drivers.recording.writer import RecorderError
 
     rt = get_runtime()
     body = {}
@@ -113,7 +113,7 @@ def stop_recording():
 @bp.get("")
 def list_recordings():
     """Every ``*.mcap`` in the recordings folder: name, size, duration, channels (with counts)."""
-    from drivers.replay import describe_recording
+    from drivers.recording.reader import describe_recording
 
     rt = current_app.extensions.get("seapose")
     folder = recordings_dir()

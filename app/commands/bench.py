@@ -64,8 +64,8 @@ def bench_render(quick: bool, seed: int) -> dict:
 def bench_detect(quick: bool, seed: int) -> dict:
     import cv2
 
-    from app.pipeline import PipelineOptions
     from fusion.detect import DetectorOptions, TagDetector
+    from fusion.pipeline import PipelineOptions
     from fusion.tag_pose import estimate_camera_pose
     from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
@@ -128,10 +128,10 @@ def bench_uart(quick: bool, seed: int) -> dict:
 
 def bench_replay(quick: bool, seed: int, seconds: float) -> dict:
     from app.commands.simulate import write_sim_events
-    from app.pipeline import run_headless
-    from app.recorder import Recorder
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
+    from fusion.pipeline import run_headless
 
     seconds = min(seconds, 15.0) if quick else seconds
     with tempfile.TemporaryDirectory(prefix="seapose-bench-") as tmp:

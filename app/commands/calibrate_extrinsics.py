@@ -38,7 +38,7 @@ def collect(path: str | Path, min_tags: int = 1, max_ambiguity: float = 0.3):
     (t_imu_ns (N,), gyro (N, 3), t_cam_ns (M,), R_world_cam list (M,) of (3, 3) or None, calibration)
     """
     from core.samples import Frame
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
     from fusion.detect import DetectorOptions, TagDetector
     from fusion.tag_pose import estimate_camera_pose
 

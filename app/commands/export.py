@@ -21,8 +21,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from drivers.recording_format import RecordingError
-    from drivers.replay import Recording
+    from drivers.recording.format import RecordingError
+    from drivers.recording.reader import Recording
 
     if not (args.tum or args.rrd or args.csv):
         print("seapose export: choose at least one of --tum, --rrd, --csv", file=sys.stderr)

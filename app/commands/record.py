@@ -38,7 +38,7 @@ def add_arguments(p) -> None:
 
 def as_recorded(calibration, tagmap):
     """(calibration, tagmap) as a replay of the file will read them back."""
-    from drivers import recording_format as rf
+    from drivers.recording import format as rf
 
     cam_doc = rf.decode_camera_calibration(rf.encode_camera_calibration(0, calibration.camera))
     cal = rf.calibration_from_recording(rf.decode_json(rf.encode_json(calibration.to_dict()), "/calibration"),
@@ -50,13 +50,13 @@ def as_recorded(calibration, tagmap):
 def run(args) -> int:
     from app.commands.serve import open_configured_source, pipeline_options
     from app.config import ConfigError, load_config
-    from app.exporters.tum import tum_line
-    from app.pipeline import Pipeline
-    from app.recorder import Recorder, RecorderError
     from core.errors import SourceError
     from core.samples import Frame
-    from drivers import recording_format as rf
+    from core.tum import tum_line
     from drivers.errors import DriverError
+    from drivers.recording import format as rf
+    from drivers.recording.writer import Recorder, RecorderError
+    from fusion.pipeline import Pipeline
 
     if not args.duration > 0:
         print("seapose record: --duration must be > 0", file=sys.stderr)

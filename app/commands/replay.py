@@ -26,9 +26,9 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from app.commands.serve import pipeline_options
     from app.config import ConfigError, load_config
-    from app.pipeline import run_headless
-    from drivers.recording_format import RecordingError
-    from drivers.replay import ReplayRig
+    from drivers.recording.format import RecordingError
+    from drivers.recording.replay import ReplayRig
+    from fusion.pipeline import run_headless
 
     try:
         options = pipeline_options(load_config(args.config), dead_reckoning=True)

@@ -35,8 +35,8 @@ def pipeline_options(cfg, *, dead_reckoning: bool = False):
     dead-reckon, ``dead_reckoning``, for the evaluation)."""
     from dataclasses import replace
 
-    from app.pipeline import PipelineOptions
     from fusion.filter import FilterOptions
+    from fusion.pipeline import PipelineOptions
     from fusion.tag_tracking import TrackingOptions
 
     f = cfg.filter

@@ -26,7 +26,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from app.recorder import Recorder, RecorderError
+    from drivers.recording.writer import Recorder, RecorderError
     from drivers.sim.rig import SimRig
 
     if args.duration is not None and not args.duration > 0:

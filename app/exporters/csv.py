@@ -7,8 +7,8 @@ import logging
 from pathlib import Path
 
 from app.exporters.frames import detected_frames
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 
 log = logging.getLogger(__name__)
 

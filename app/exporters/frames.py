@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 from fusion.detect import Detection, DetectorOptions, TagDetector
 
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from app.exporters.frames import detected_frames
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 
 log = logging.getLogger(__name__)
 

@@ -5,18 +5,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from core.geometry import Pose
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from core.tum import tum_line
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 
 log = logging.getLogger(__name__)
-
-
-def tum_line(t_ns: int, pose: Pose) -> str:
-    """One TUM line: time in seconds, position (m), quaternion x y z w (TUM's order)."""
-    q, t = pose.q_wxyz, pose.t
-    return (f"{t_ns / 1e9:.9f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} "
-            f"{q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}")
 
 
 def write_poses(recording: Recording, topic: str, out: str | Path) -> int:

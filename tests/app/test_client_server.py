@@ -27,7 +27,7 @@ def _port() -> int:
 def _source_recording(path: Path) -> None:
     """A 3 s simulated dive (tags in view, so the filter publishes poses)."""
     from app.commands.simulate import write_sim_events
-    from app.recorder import Recorder
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
 
     rig = SimRig("tank", seed=0, duration_s=3.0, fps=10.0)  # light on CPU: the server replays it live
@@ -40,7 +40,7 @@ def _source_recording(path: Path) -> None:
 def server(tmp_path_factory):
     from app.runtime import Runtime
     from app.server import create_app, create_wsgi_server
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     root = tmp_path_factory.mktemp("client")
     src = root / "source.mcap"
@@ -79,7 +79,7 @@ def test_status_and_pose(server, capsys):
 
 
 def test_record_start_stop_list_download(server, capsys, tmp_path, monkeypatch):
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     url, _, data = server
     assert _run(capsys, url, "record", "start", "--name", "dive1")[0] == 4  # no token

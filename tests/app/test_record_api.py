@@ -19,7 +19,7 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 def setup(tmp_path_factory):
     from app.runtime import Runtime
     from app.server import create_app
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     root = tmp_path_factory.mktemp("api")
     src = root / "src.mcap"

@@ -16,9 +16,9 @@ import pytest
 import requests
 from live_server_fixtures import free_port
 
-from app.recorder import Recorder
 from calibration_store.schema import Calibration, TagMap
 from core.samples import CalibLevels, Frame, ImuSample
+from drivers.recording.writer import Recorder
 
 ROOT = Path(__file__).resolve().parents[2]
 

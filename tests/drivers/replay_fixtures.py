@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.recorder import Recorder
 from calibration_store.schema import Calibration, Tag, TagMap
 from core.geometry import Pose, exp_so3
 from core.samples import Frame, ImuSample
+from drivers.recording.writer import Recorder
 
 IMU_PERIOD_NS = 10_000_000  # 100 Hz
 FRAME_EVERY = 4  # a frame every 4th IMU sample (25 Hz)

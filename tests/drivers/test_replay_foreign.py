@@ -17,8 +17,8 @@ import replay_fixtures as fx  # noqa: E402
 
 from calibration_store.schema import Calibration  # noqa: E402
 from core.samples import Frame, ImuSample  # noqa: E402
-from drivers import recording_format as rf  # noqa: E402
-from drivers.replay import ReplayRig  # noqa: E402
+from drivers.recording import format as rf  # noqa: E402
+from drivers.recording.replay import ReplayRig  # noqa: E402
 
 
 def _foreign(path: Path, *, chunked: bool, publish: bool, reverse_file_order: bool,

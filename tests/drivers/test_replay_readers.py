@@ -10,11 +10,11 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import replay_fixtures as fx  # noqa: E402
 
-from app.recorder import Recorder  # noqa: E402
 from calibration_store.schema import Calibration  # noqa: E402
 from core.geometry import Pose  # noqa: E402
 from core.samples import Frame  # noqa: E402
-from drivers import recording_format as rf  # noqa: E402
+from drivers.recording import format as rf  # noqa: E402
+from drivers.recording.writer import Recorder  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 import replay_fixtures as fx  # noqa: E402
 
 from core.samples import Frame, ImuSample  # noqa: E402
-from drivers.recording_format import RecordingError  # noqa: E402
-from drivers.replay import ReplayRig, describe_recording  # noqa: E402
+from drivers.recording.format import RecordingError  # noqa: E402
+from drivers.recording.reader import describe_recording  # noqa: E402
+from drivers.recording.replay import ReplayRig  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -19,9 +19,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from app.pipeline import PipelineOptions, run_headless  # noqa: E402
 from fusion import evaluation  # noqa: E402
 from fusion.filter import FilterOptions  # noqa: E402
+from fusion.pipeline import PipelineOptions, run_headless  # noqa: E402
 
 
 def one_run(scenario: str, seed: int, duration: float, fopts: FilterOptions, report: str | None) -> dict:

@@ -19,9 +19,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from app.commands.simulate import write_sim_events  # noqa: E402
-from app.recorder import Recorder  # noqa: E402
 from calibration_store.schema import Calibration, Extrinsics  # noqa: E402
 from core.geometry import Pose, log_so3, rpy_to_rotmat  # noqa: E402
+from drivers.recording.writer import Recorder  # noqa: E402
 from drivers.sim.rig import SimRig  # noqa: E402
 
 

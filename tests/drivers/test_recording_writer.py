@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import sys
 import threading
 from collections import namedtuple
-from pathlib import Path
 
 import numpy as np
 import pytest
+import replay_fixtures as fx
 from mcap.reader import make_reader
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
-import replay_fixtures as fx  # noqa: E402
-
-from app import recorder as recorder_mod  # noqa: E402
-from app.recorder import Recorder, RecorderError  # noqa: E402
-from calibration_store.schema import Calibration  # noqa: E402
-from core.samples import ImuSample  # noqa: E402
-from drivers.replay import ReplayRig  # noqa: E402
+from calibration_store.schema import Calibration
+from core.samples import ImuSample
+from drivers.recording import writer as recorder_mod
+from drivers.recording.replay import ReplayRig
+from drivers.recording.writer import Recorder, RecorderError
 
 
 def _imu(k: int) -> ImuSample:

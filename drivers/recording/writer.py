@@ -30,7 +30,7 @@ from mcap.writer import CompressionType, Writer
 from calibration_store.schema import Calibration, TagMap
 from core.geometry import Pose
 from core.samples import Frame, ImuSample
-from drivers import recording_format as rf
+from drivers.recording import format as rf
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,9 @@
 """The seapose recording format (DESIGN.md "Recordings"): channel names, schemas and codecs.
 
-Shared by the writer (``app.recorder``), the reader (``drivers.replay``) and the exporters,
-so that both sides agree byte for byte. Nothing here touches files or threads.
+Shared by the writer (``drivers.recording.writer``), the reader (``drivers.recording.reader``)
+and the exporters, so that both sides agree byte for byte. Nothing here touches files or threads.
+
+
 
 Channels (MCAP, zstd chunks; ``log_time`` = sensor time ``t_ns``; ``publish_time`` =
 when the message arrived at the pipeline):

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from app.pipeline import PipelineOptions, run_headless
+from fusion.pipeline import PipelineOptions, run_headless
 from fusion.tag_tracking import TrackingOptions
 
 

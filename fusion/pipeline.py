@@ -3,8 +3,9 @@
 One ``Pipeline`` is fed events (``ImuSample`` / ``Frame``) in arrival order by the
 server's runtime thread, by ``seapose replay`` and by ``seapose record``; it has no
 threads and no I/O of its own, so the same recording gives the same numbers
-everywhere. ``run_headless`` drives it over a whole rig and evaluates against
-ground truth when the rig has it.
+everywhere. ``run_headless`` drives it over a whole event source (any ``drivers`` rig:
+fusion does not import drivers, so it names only the part of the ``Rig`` it needs) and
+evaluates against ground truth when the source has it.
 """
 
 from __future__ import annotations
@@ -12,22 +13,33 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
 from core.geometry import Pose
-from core.samples import Frame, ImuSample
-from drivers.sources import Rig
+from core.samples import Event, Frame, ImuSample
+from core.tum import tum_line
 from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 log = logging.getLogger(__name__)
+
+
+class EventSource(Protocol):
+    """What the headless run needs of a rig (``drivers.sources.Rig`` is one): the calibration and
+    tag map in force, and its events in arrival order."""
+
+    calibration: Calibration
+    tagmap: TagMap
+
+    def events(self) -> Iterator[Event]: ...
 
 
 @dataclass(frozen=True)
@@ -177,7 +189,7 @@ class HeadlessResult:
 
 
 def run_headless(
-    rig: Rig,
+    rig: EventSource,
     *,
     options: PipelineOptions | None = None,
     out_tum: str | Path | None = None,
@@ -225,8 +237,6 @@ def run_headless(
     if pipe.filter is not None:
         summary["filter"] = _jsonable(pipe.filter.status())
     if out_tum is not None:
-        from app.exporters.tum import tum_line
-
         with open(out_tum, "w", encoding="ascii") as fh:
             for f in frames:
                 if f.fused_T_world_cam is not None:
