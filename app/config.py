@@ -189,6 +189,11 @@ class ServerConfig:
     auth: bool = setting(True, "state-changing API calls need the bearer token (on/off)")
     token_file: Path | None = setting(None, "file holding the API bearer token (made at first start, 0600)",
                                       derived=f"<paths.config_dir>/{TOKEN_FILE}")
+    max_sse_streams: int = setting(16, "most concurrent SSE streams (each holds one server thread)",
+                                   lo=1, hi=256)
+    max_mjpeg_streams: int = setting(6, "most concurrent MJPEG video streams (each holds one server thread)",
+                                     lo=1, hi=64)
+    mjpeg_max_fps: float = setting(30.0, "frame rate cap of each MJPEG stream in frames/s", lo=0.5, hi=120.0)
 
 
 @dataclass(frozen=True)
@@ -212,9 +217,41 @@ class PathsConfig:
                                        derived=f"<paths.config_dir>/{CALIBRATION_FILE}")
 
 
+# -- outputs: one ``[outputs.NAME]`` section each (app/outputs/); a new output adds its dataclass here.
+
+
+@dataclass(frozen=True)
+class Viz3dOutputConfig:
+    """``[outputs.viz3d]``: the viser 3D view (its port is ``server.viser_port``)."""
+
+    rate_hz: float = setting(30.0, "pose updates of the 3D view a second", lo=1.0, hi=60.0)
+    track_points: int = setting(1500, "most points kept of each drawn trajectory", lo=10, hi=100_000)
+
+
+@dataclass(frozen=True)
+class SseOutputConfig:
+    """``[outputs.sse]``: the dashboard's server-sent events (``/api/v1/stream``)."""
+
+    imu_hz: float = setting(20.0, "rate of the SSE \"imu\" events in Hz", lo=0.1, hi=100.0)
+    pose_hz: float = setting(30.0, "rate of the SSE \"pose\" events in Hz (the fused pose is built at "
+                             "this rate, not at the IMU's)", lo=0.1, hi=100.0)
+
+
+OUTPUT_SECTIONS: dict[str, type] = {"viz3d": Viz3dOutputConfig, "sse": SseOutputConfig}
+
+
+@dataclass(frozen=True)
+class OutputsConfig:
+    """``[outputs.*]``: one settings section per output (``cfg.outputs.viz3d.rate_hz``)."""
+
+    viz3d: Viz3dOutputConfig = field(default_factory=Viz3dOutputConfig)
+    sse: SseOutputConfig = field(default_factory=SseOutputConfig)
+
+
 SECTIONS: dict[str, type] = {
     "source": SourceConfig, "imu": ImuConfig, "camera": CameraConfig, "tags": TagsConfig,
     "filter": FilterConfig, "server": ServerConfig, "recording": RecordingConfig, "paths": PathsConfig,
+    **{f"outputs.{name}": cls for name, cls in OUTPUT_SECTIONS.items()},
 }
 
 
@@ -226,6 +263,9 @@ class Config:
     ----------
     source, imu, camera, tags, filter, server, recording, paths : section dataclasses
         All paths are absolute once loaded (``tags.map``, ``paths.calibration`` ... filled in).
+    outputs : OutputsConfig
+        One section per output (``outputs.viz3d``, ``outputs.sse``); keys are three deep,
+        ``outputs.viz3d.rate_hz``.
     file : Path or None
         The config file that was read, if any.
     sources : dict[str, str]
@@ -240,15 +280,19 @@ class Config:
     server: ServerConfig = field(default_factory=ServerConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     paths: PathsConfig = field(default_factory=PathsConfig)
+    outputs: OutputsConfig = field(default_factory=OutputsConfig)
     file: Path | None = None
     sources: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     def get(self, key: str) -> Any:
-        """Value of a dotted key (``"server.port"``); KeyError if unknown."""
-        section, _, name = key.partition(".")
+        """Value of a dotted key (``"server.port"``, ``"outputs.viz3d.rate_hz"``); KeyError if unknown."""
+        section, _, name = key.rpartition(".")
         if section not in SECTIONS or name not in _specs()[section]:
             raise KeyError(key)
-        return getattr(getattr(self, section), name)
+        obj: Any = self
+        for part in section.split("."):
+            obj = getattr(obj, part)
+        return getattr(obj, name)
 
     def source_of(self, key: str) -> str:
         """``default``, ``file``, ``env`` or ``cli`` for a dotted key."""
@@ -272,7 +316,12 @@ class Config:
         """Nested plain values (``{"server": {"port": 8080, ...}}``), as TOML / JSON would hold them."""
         out: dict[str, dict[str, Any]] = {}
         for section, specs in _specs().items():
-            out[section] = {n: _display(self.get(f"{section}.{n}"), s) for n, s in specs.items()}
+            values = {n: _display(self.get(f"{section}.{n}"), s) for n, s in specs.items()}
+            head, _, sub = section.partition(".")
+            if sub:  # [outputs.viz3d] -> {"outputs": {"viz3d": {...}}}
+                out.setdefault(head, {})[sub] = values
+            else:
+                out[section] = values
         return out
 
     @property
@@ -476,10 +525,15 @@ def _flatten(d: Mapping, origin: str) -> dict[str, Any]:
     """``{"server": {"port": 1}}`` or ``{"server.port": 1}`` -> ``{"server.port": 1}``, keys checked."""
     out: dict[str, Any] = {}
     specs = _specs()
-    for k, v in d.items():
+    for k, v in _outputs_tables(d, origin).items():
         if not isinstance(k, str):
             raise ConfigError(str(k), "keys must be strings", origin)
-        section, dot, name = k.partition(".")
+        if k in specs:  # a whole table, e.g. "server" or "outputs.viz3d"
+            section, dot, name = k, "", ""
+        elif k.startswith("outputs."):  # a dotted key three deep
+            section, dot, name = k.rpartition(".")
+        else:
+            section, dot, name = k.partition(".")
         if section not in specs:
             close = difflib.get_close_matches(section, list(specs), n=1)
             hint = f"; did you mean [{close[0]}]?" if close else ""
@@ -500,6 +554,23 @@ def _flatten(d: Mapping, origin: str) -> dict[str, Any]:
     return out
 
 
+def _outputs_tables(d: Mapping, origin: str) -> dict:
+    """``{"outputs": {"viz3d": {...}}}`` (TOML's ``[outputs.viz3d]``) -> ``{"outputs.viz3d": {...}}``."""
+    out = {k: v for k, v in d.items() if k != "outputs"}
+    if "outputs" not in d:
+        return out
+    tables = d["outputs"]
+    if not isinstance(tables, Mapping):
+        raise ConfigError("outputs", "must hold one [outputs.NAME] table per output", origin)
+    for name, v in tables.items():
+        if not isinstance(v, Mapping):
+            close = difflib.get_close_matches(str(name), list(OUTPUT_SECTIONS), n=1)
+            hint = f"; did you mean [outputs.{close[0]}]?" if close else ""
+            raise ConfigError(f"outputs.{name}", f"must be an [outputs.NAME] table{hint}", origin)
+        out[f"outputs.{name}"] = v
+    return out
+
+
 def _env_values(env: Mapping[str, str]) -> dict[str, tuple[str, str]]:
     """``SEAPOSE_<SECTION>_<KEY>`` variables -> ``{dotted key: (text, variable name)}``."""
     out: dict[str, tuple[str, str]] = {}
@@ -511,8 +582,8 @@ def _env_values(env: Mapping[str, str]) -> dict[str, tuple[str, str]]:
             out["paths.config_dir"] = (env[var], var)
             continue
         rest = var[len(ENV_PREFIX):].lower()
-        for section in specs:
-            if rest.startswith(section + "_"):
+        for section in sorted(specs, key=len, reverse=True):
+            if rest.startswith(section.replace(".", "_") + "_"):
                 name = rest[len(section) + 1:]
                 key = f"{section}.{name}"
                 if name not in specs[section]:
@@ -569,13 +640,13 @@ def load_config(path: str | os.PathLike | None = None, env: Mapping[str, str] | 
         used_file = file_path
         origin = str(file_path)
         for key, val in _flatten(raw, origin).items():
-            section, name = key.split(".", 1)
+            section, name = key.rsplit(".", 1)
             values[key] = _coerce(specs[section][name], val, key, origin, text=False,
                                   base_dir=file_path.parent)
             sources[key] = "file"
 
     for key, (text, var) in _env_values(env).items():
-        section, name = key.split(".", 1)
+        section, name = key.rsplit(".", 1)
         values[key] = _coerce(specs[section][name], text, key, f"env {var}", text=True, base_dir=cwd)
         sources[key] = "env"
 
@@ -583,7 +654,7 @@ def load_config(path: str | os.PathLike | None = None, env: Mapping[str, str] | 
         for key, val in _flatten(overrides, "cli").items():
             if val is None:
                 continue
-            section, name = key.split(".", 1)
+            section, name = key.rsplit(".", 1)
             spec = specs[section][name]
             if isinstance(val, os.PathLike):
                 val = os.fspath(val)
@@ -592,10 +663,15 @@ def load_config(path: str | os.PathLike | None = None, env: Mapping[str, str] | 
 
     _fill_derived(values, env)
     _check_together(values, sources, used_file)
-    sections = {}
+    sections: dict[str, Any] = {}
+    outputs: dict[str, Any] = {}
     for section, cls in SECTIONS.items():
-        sections[section] = cls(**{n: values[f"{section}.{n}"] for n in specs[section]})
-    cfg = Config(**sections, file=used_file, sources=sources)
+        made = cls(**{n: values[f"{section}.{n}"] for n in specs[section]})
+        if section.startswith("outputs."):
+            outputs[section.split(".", 1)[1]] = made
+        else:
+            sections[section] = made
+    cfg = Config(**sections, outputs=OutputsConfig(**outputs), file=used_file, sources=sources)
     log.debug("configuration: file %s, %d values not default", used_file, len(sources))
     return cfg
 

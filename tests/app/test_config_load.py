@@ -202,12 +202,35 @@ def test_every_setting_is_documented_with_its_default():
     assert isinstance(cfg.get("server.port"), int)
     with pytest.raises(KeyError):
         cfg.get("server.nope")
-    assert set(cfg.to_dict()) == set(SECTIONS)
+    assert set(cfg.to_dict()) == {s.split(".")[0] for s in SECTIONS}
+    assert set(cfg.to_dict()["outputs"]) == {s.split(".")[1] for s in SECTIONS if s.startswith("outputs.")}
+
+
+def test_outputs_sections_from_file_env_and_cli(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[outputs.viz3d]\nrate_hz = 10\n[outputs.sse]\npose_hz = 5\n")
+    cfg = load_config(f, env={**BASE_ENV, "SEAPOSE_OUTPUTS_SSE_IMU_HZ": "7"},
+                      overrides={"outputs.viz3d.track_points": "20"})
+    assert cfg.outputs.viz3d.rate_hz == 10.0 and cfg.outputs.sse.pose_hz == 5.0
+    assert cfg.outputs.sse.imu_hz == 7.0 and cfg.source_of("outputs.sse.imu_hz") == "env"
+    assert cfg.get("outputs.viz3d.track_points") == 20 and cfg.source_of("outputs.viz3d.track_points") == "cli"
+    for bad, key in (("[outputs.vizz]\nrate_hz = 1\n", "outputs.vizz"),
+                     ("[outputs.viz3d]\nrate = 1\n", "outputs.viz3d.rate"),
+                     ("[outputs.sse]\npose_hz = 500\n", "outputs.sse.pose_hz"),
+                     ("outputs = 3\n", "outputs")):
+        f.write_text(bad)
+        with pytest.raises(ConfigError) as exc:
+            load_config(f, env=BASE_ENV)
+        assert exc.value.key == key
 
 
 def test_template_is_valid_toml_and_uncommented_equals_defaults(tmp_path):
     text = template()
-    assert tomllib.loads(text) == {s: {} for s in SECTIONS}  # everything commented out
+    expected: dict = {}
+    for s in SECTIONS:
+        head, _, sub = s.partition(".")
+        expected.setdefault(head, {}) if not sub else expected.setdefault(head, {}).setdefault(sub, {})
+    assert tomllib.loads(text) == expected  # everything commented out
     lines = []
     for line in text.splitlines():
         if re.match(r"^#[a-z_]+ = ", line) and not line.endswith('"..."'):
