@@ -213,7 +213,8 @@ def test_outputs_sections_from_file_env_and_cli(tmp_path):
                       overrides={"outputs.viz3d.track_points": "20"})
     assert cfg.outputs.viz3d.rate_hz == 10.0 and cfg.outputs.sse.pose_hz == 5.0
     assert cfg.outputs.sse.imu_hz == 7.0 and cfg.source_of("outputs.sse.imu_hz") == "env"
-    assert cfg.get("outputs.viz3d.track_points") == 20 and cfg.source_of("outputs.viz3d.track_points") == "cli"
+    assert cfg.get("outputs.viz3d.track_points") == 20
+    assert cfg.source_of("outputs.viz3d.track_points") == "cli"
     for bad, key in (("[outputs.vizz]\nrate_hz = 1\n", "outputs.vizz"),
                      ("[outputs.viz3d]\nrate = 1\n", "outputs.viz3d.rate"),
                      ("[outputs.sse]\npose_hz = 500\n", "outputs.sse.pose_hz"),
