@@ -193,18 +193,20 @@ def _free_port() -> int:
 def run_benchmark(duration_s: float = 60.0, *, baseline_s: float = 15.0, sse: int = 10, mjpeg: int = 3,
                   rest_rps: float = 20.0, source: str = "sim", rig=None) -> dict:
     """Baseline, then load, against a fresh server on a free loopback port; returns the figures."""
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app, create_wsgi_server
     from calibration_store.store import CalibrationStore
     from drivers.registry import open_rig
 
     tmp = Path(tempfile.mkdtemp(prefix="seapose-load-"))
     rig = rig if rig is not None else open_rig(source, seed=0)
-    runtime = Runtime(rig, store=CalibrationStore(tmp / "calibration.json"))
+    runtime = build_runtime(Config(), rig, store=CalibrationStore(tmp / "calibration.json"))
     runtime.start()
-    app = create_app({"AUTH": True, "API_TOKEN": "loadtest-token-0000000000", "CONFIG_DIR": str(tmp),
-                      "DATA_DIR": str(tmp), "MAX_SSE_STREAMS": max(16, sse + 2),
-                      "MAX_MJPEG_STREAMS": max(6, mjpeg + 1)}, runtime=runtime)
+    app = create_app(overrides={
+        "AUTH": True, "API_TOKEN": "loadtest-token-0000000000", "CONFIG_DIR": str(tmp),
+        "DATA_DIR": str(tmp), "RECORDINGS_DIR": str(tmp), "MAX_SSE_STREAMS": max(16, sse + 2),
+        "MAX_MJPEG_STREAMS": max(6, mjpeg + 1)}, runtime=runtime)
     port = _free_port()
     server = create_wsgi_server(app, "127.0.0.1", port)
     th = threading.Thread(target=server.run, daemon=True)

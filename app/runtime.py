@@ -1,9 +1,13 @@
-"""The server's live state: one thread runs a rig through the pipeline; readers get snapshots.
+"""The server's live state: one thread runs a rig through the pipeline, feeds the outputs, and
+keeps the snapshot readers get.
 
 The runtime is the only writer. Web handlers read ``snapshot()`` / ``latest_frame()``
 or subscribe to ``bus`` (each subscriber has its own bounded queue that drops the
-oldest message, so a slow browser never slows the pipeline or other clients).
-A failing rig never takes the server down: the error lands in ``status()``.
+oldest message, so a slow browser never slows the pipeline or other clients); the
+SSE output (``app.outputs.sse``) is what publishes there. Every output
+(``app.outputs.base.Output``: recorder, 3D view, SSE, ...) is fed on the pipeline thread
+and reports one health line in ``status()``. A failing rig or output never takes the
+server down: the error lands in ``status()``.
 """
 
 from __future__ import annotations
@@ -12,11 +16,14 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from app.outputs.base import Output, OutputContext
+from app.outputs.recorder import RecorderOutput
 from calibration_store.schema import Calibration, TagMap
 from core.geometry import rotation_angle, rotmat_to_rpy
 from core.samples import Frame, ImuSample
@@ -97,8 +104,7 @@ class Broadcaster:
 @dataclass(frozen=True)
 class RuntimeOptions:
     pipeline: PipelineOptions = field(default_factory=PipelineOptions)
-    imu_publish_hz: float = 20.0  # SSE "imu" events
-    pose_publish_hz: float = 30.0  # SSE "pose" events (the fused pose is computed at the IMU rate)
+    fused_hz: float = 30.0  # the snapshot's fused pose (REST /pose) is rebuilt this often, not per IMU sample
     status_publish_hz: float = 1.0
     restart_delay_s: float = 2.0  # after a rig failure, try again this much later
     recording_min_free_bytes: int = 500 << 20  # the recorder stops cleanly below this free space
@@ -128,7 +134,7 @@ class Runtime:
     """
 
     def __init__(self, rig: Rig, *, store=None, options: RuntimeOptions | None = None,
-                 calibration_error: str | None = None):
+                 calibration_error: str | None = None, outputs: Sequence[Output] = ()):
         self.rig = rig
         self.store = store
         self.options = options or RuntimeOptions()
@@ -144,11 +150,16 @@ class Runtime:
         self._pipeline = Pipeline(self.calibration, self.tagmap, self.options.pipeline)
         self._latest_frame: tuple[Frame, list[Detection]] | None = None
         self._frame_seq = 0
+        self._detections_event: dict | None = None
         self._snap: dict = {"pose": None, "fused": None, "imu": None, "detections": [], "truth": None}
-        self._recorder = None
+        self._recorder: RecorderOutput | None = None
+        # replaced whole (never changed in place), so the pipeline thread iterates a stable tuple
+        self._outputs: tuple[Output, ...] = tuple(outputs)
+        self._output_errors: dict[str, int] = {}
+        self._estimate_cache: tuple[int, object] | None = None
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
-        self._t_pub = {"imu": 0.0, "pose": 0.0, "status": 0.0}
+        self._t_pub = {"fused": 0.0, "status": 0.0}
         self._rate = {"imu": RateMeter(), "frames": RateMeter()}
         self._truth_err: dict | None = None
         self._last_tag_t = None
@@ -157,6 +168,9 @@ class Runtime:
     def start(self) -> None:
         if self._thread is not None:
             return
+        context = self.output_context()
+        for out in self._outputs:
+            self._call(out, "start", context)
         self._thread = threading.Thread(target=self._run, name="seapose-pipeline", daemon=True)
         self._thread.start()
 
@@ -169,6 +183,45 @@ class Runtime:
         if self._thread is not None:
             self._thread.join(timeout)
         self.stop_recording()
+        for out in self._outputs:
+            self._call(out, "close")
+
+    # -- outputs ------------------------------------------------------------------------
+    @property
+    def outputs(self) -> tuple[Output, ...]:
+        return self._outputs
+
+    def output_context(self) -> OutputContext:
+        return OutputContext(self.calibration, self.tagmap, self.estimate)
+
+    def add_output(self, out: Output) -> None:
+        """Feed ``out`` from the next event on (started now if the runtime runs, else by ``start``)."""
+        if self._thread is not None:
+            self._call(out, "start", self.output_context())
+        self._outputs = (*self._outputs, out)
+
+    def remove_output(self, out: Output) -> None:
+        """Stop feeding ``out`` (the caller closes it)."""
+        self._outputs = tuple(o for o in self._outputs if o is not out)
+
+    def estimate(self):
+        """The fused estimate at the latest IMU sample, built once per sample however many ask."""
+        n = self._pipeline.n_imu
+        cached = self._estimate_cache
+        if cached is None or cached[0] != n:
+            cached = self._estimate_cache = (n, self._pipeline.estimate())
+        return cached[1]
+
+    def _call(self, out: Output, method: str, *args) -> None:
+        """One output call; an output that raises is logged once and counted, never fatal."""
+        try:
+            getattr(out, method)(*args)
+        except Exception:  # noqa: BLE001 - an output must never take the pipeline down
+            name = getattr(out, "name", type(out).__name__)
+            n = self._output_errors.get(name, 0)
+            if n == 0:
+                log.exception("output %s failed in %s", name, method)
+            self._output_errors[name] = n + 1
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -193,46 +246,39 @@ class Runtime:
 
     # -- event handling -----------------------------------------------------------------
     def _handle(self, event) -> None:
-        rec = self._recorder
         if isinstance(event, Frame):
             result = self._pipeline.process_frame(event)
             self._rate["frames"].tick()
             self._on_frame(event, result)
-            if rec is not None:
-                rec.write_frame(event)
-                if event.T_world_cam_true is not None:
-                    rec.write_ground_truth(event.t_ns, event.T_world_cam_true)
+            for out in self._outputs:
+                self._call(out, "on_frame", event, result)
         elif isinstance(event, ImuSample):
             self._pipeline.process_imu(event)
             self._rate["imu"].tick()
-            self._on_imu(event, recording=rec is not None)
-            if rec is not None:
-                rec.write_imu(event)
+            self._on_imu(event)
+            for out in self._outputs:
+                self._call(out, "on_imu", event)
         self._publish_status()
 
-    def _on_imu(self, sample: ImuSample, *, recording: bool) -> None:
-        imu = sample.to_record()
+    def _on_imu(self, sample: ImuSample) -> None:
         with self._lock:
-            self._snap["imu"] = imu
+            self._snap["imu"] = sample.to_record()
+        # The fused estimate is built at ``fused_hz`` (or when an output asks), not at the IMU rate
+        # for nobody.
         now = time.monotonic()
-        if now - self._t_pub["imu"] >= 1.0 / self.options.imu_publish_hz:
-            self._t_pub["imu"] = now
-            self.bus.publish("imu", imu)
-        # The fused estimate is built at the publish rate (or every sample while recording it),
-        # not at the IMU rate for nobody.
-        publish = now - self._t_pub["pose"] >= 1.0 / self.options.pose_publish_hz
-        if not (publish or recording):
-            return
-        est = self._pipeline.estimate()
+        if now - self._t_pub["fused"] >= 1.0 / self.options.fused_hz:
+            self._t_pub["fused"] = now
+            self.refresh_fused()
+
+    def refresh_fused(self) -> dict | None:
+        """Rebuild the snapshot's fused pose from the latest IMU sample (pipeline thread only)."""
+        est = self.estimate()
         if est is None:
-            return
-        if recording and self._recorder is not None:
-            self._recorder.write_estimate(sample.t_ns, est.T_world_cam)
-        if publish:
-            self._t_pub["pose"] = now
-            with self._lock:
-                self._snap["fused"] = _fused_dict(est)
-            self.bus.publish("pose", self._pose_payload())
+            return None
+        fused = _fused_dict(est)
+        with self._lock:
+            self._snap["fused"] = fused
+        return fused
 
     def _on_frame(self, frame: Frame, r: FrameResult) -> None:
         tag = None
@@ -266,6 +312,11 @@ class Runtime:
                     r.fused_T_world_cam.t - frame.T_world_cam_true.t))
             self._truth_err = err or None
         dets = detections_to_list(r.detections)
+        with self._frame_cv:
+            self._frame_seq += 1
+            self._latest_frame = (frame, r.detections)
+            seq = self._frame_seq
+            self._frame_cv.notify_all()
         with self._lock:
             self._snap["pose"] = tag
             self._snap["detections"] = dets
@@ -273,17 +324,22 @@ class Runtime:
             self._snap["frame"] = {"t_ns": frame.t_ns, "seq": frame.seq,
                                    "detect_ms": r.detect_ms, "pose_ms": r.pose_ms}
             self._snap["update"] = None if r.update is None else r.update.to_dict()
-        with self._frame_cv:
-            self._frame_seq += 1
-            self._latest_frame = (frame, r.detections)
-            self._frame_cv.notify_all()
-        self.bus.publish("detections", {"t_ns": frame.t_ns, "seq": self._frame_seq, "detections": dets,
-                                        "tag_pose": tag, "truth": truth})
+            self._detections_event = {"t_ns": frame.t_ns, "seq": seq, "detections": dets,
+                                      "tag_pose": tag, "truth": truth}
 
     @property
     def truth_error(self) -> dict | None:
         """Latest tag-only and fused position errors against the simulator's truth (None on hardware)."""
         return self._truth_err
+
+    def detections_event(self) -> dict | None:
+        """The SSE "detections" event of the latest frame."""
+        with self._lock:
+            return self._detections_event
+
+    def pose_payload(self) -> dict:
+        """The SSE "pose" event: fused, tag-only and true poses as last seen."""
+        return self._pose_payload()
 
     def _pose_payload(self) -> dict:
         with self._lock:
@@ -346,8 +402,21 @@ class Runtime:
             "last_tag_s_ago": no_tag_s,
             "truth_error": self._truth_err,
             "subscribers": self.bus.n_subscribers,
+            "outputs": self.outputs_health(),
             "warnings": warnings,
         }
+
+    def outputs_health(self) -> dict:
+        """One health line per output (``Output.health``), keyed by its name."""
+        out = {}
+        for o in self._outputs:
+            name = getattr(o, "name", type(o).__name__)
+            h = _safe(o.health)
+            failures = self._output_errors.get(name, 0)
+            if failures:
+                h = {**h, "call_failures": failures}
+            out[name] = h
+        return out
 
     # -- control ------------------------------------------------------------------------
     def imu_device(self):
@@ -379,33 +448,43 @@ class Runtime:
         if optics_changed:
             # the filter's measurement model changed: start it again on the new camera
             self._pipeline = Pipeline(calibration, self.tagmap, self.options.pipeline)
+        self._restart_outputs()
         return path
 
     def apply_tagmap(self, tagmap: TagMap) -> None:
         self.tagmap = tagmap
         self._pipeline = Pipeline(self.calibration, tagmap, self.options.pipeline)
+        self._restart_outputs()
+
+    def _restart_outputs(self) -> None:
+        context = self.output_context()
+        for out in self._outputs:
+            self._call(out, "start", context)
 
     def start_recording(self, path: str | Path) -> dict:
+        """Start the recorder output on ``path`` (``RecorderError`` if it cannot)."""
         from drivers.recording.writer import Recorder
 
         if self._recorder is not None and not self._recorder.active:
             self.stop_recording()  # it stopped on its own (disk low, write error): clear it
         if self._recorder is not None:
             raise RuntimeError("a recording is already running")
-        self._recorder = Recorder(Path(path), self.calibration, self.tagmap,
-                                  min_free_bytes=self.options.recording_min_free_bytes)
+        rec = RecorderOutput(Recorder(Path(path), self.calibration, self.tagmap,
+                                      min_free_bytes=self.options.recording_min_free_bytes))
+        self._recorder = rec
+        self.add_output(rec)
         return self.recording_status()
 
     def stop_recording(self) -> dict | None:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return None
-        rec.close()
-        return rec.status()
+        self.remove_output(rec)
+        return rec.close()
 
     def recording_status(self) -> dict | None:
         rec = self._recorder
-        return None if rec is None else _safe(rec.status)
+        return None if rec is None else _safe(rec.recorder.status)
 
 
 def _fused_dict(est) -> dict:

@@ -1,10 +1,14 @@
-"""The Flask app (flask-tutorial style ``create_app``) and the waitress WSGI server around it."""
+"""The Flask app (flask-tutorial style ``create_app(cfg, runtime)``) and the waitress WSGI server.
+
+Every setting comes from ``app.config.Config`` (``flask_settings``); ``overrides`` (Flask keys,
+as the tutorial's ``test_config``) are for tests and tools that build an app by hand.
+"""
 
 from __future__ import annotations
 
 import importlib
 import logging
-import os
+from collections.abc import Mapping
 from pathlib import Path
 
 from flask import Flask, jsonify, redirect, send_from_directory
@@ -17,21 +21,27 @@ from app.telemetry import Telemetry
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-DEFAULT_CONFIG_DIR = Path(os.environ.get("SEAPOSE_CONFIG_DIR", Path.home() / ".config" / "seapose"))
+# Flask's own limits, not settings of the instrument.
+MAX_UPLOAD_BYTES = 2 * 1024 * 1024  # uploads (calibration.json, tagmap.json) are small
 
-DEFAULTS: dict = {
-    "AUTH": True,  # False: --no-auth (closed lab network); the dashboard shows a banner
-    "API_TOKEN": None,  # None: read or make TOKEN_FILE
-    "TOKEN_FILE": None,  # None: CONFIG_DIR/api_token
-    "CONFIG_DIR": str(DEFAULT_CONFIG_DIR),
-    "MAX_SSE_STREAMS": 16,
-    "MAX_MJPEG_STREAMS": 6,
-    "MJPEG_MAX_FPS": 30.0,
-    "VISER_PORT": None,  # the 3D view's port (None: no 3D view)
-    "DATA_DIR": ".",  # where recordings go (disk space is watched there)
-    "MAX_CONTENT_LENGTH": 2 * 1024 * 1024,  # uploads (calibration.json, tagmap.json) are small
-    "JSON_SORT_KEYS": False,
-}
+
+def flask_settings(cfg) -> dict:
+    """The Flask config keys the blueprints read, every one from ``cfg`` (an ``app.config.Config``)."""
+    return {
+        "AUTH": cfg.server.auth,  # False: --no-auth (closed lab network); the dashboard shows a banner
+        "API_TOKEN": None,  # None: read or make TOKEN_FILE
+        "TOKEN_FILE": str(cfg.server.token_file),
+        "CONFIG_DIR": str(cfg.paths.config_dir),
+        "MAX_SSE_STREAMS": cfg.server.max_sse_streams,
+        "MAX_MJPEG_STREAMS": cfg.server.max_mjpeg_streams,
+        "MJPEG_MAX_FPS": cfg.server.mjpeg_max_fps,
+        "VISER_PORT": None,  # the 3D view's port once it listens (None: no 3D view)
+        "DATA_DIR": str(cfg.recording.dir),  # disk space is watched there
+        "RECORDINGS_DIR": str(cfg.recording.dir),
+        "SOURCE": cfg.source_spec,
+        "SEAPOSE_CONFIG": cfg,
+        "MAX_CONTENT_LENGTH": MAX_UPLOAD_BYTES,
+    }
 
 # Blueprints of this package, then optional ones other parts provide (registered when importable).
 _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream", "app.api.camera",
@@ -39,25 +49,32 @@ _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream"
 _OPTIONAL_BLUEPRINTS = ("app.api.recordings", "app.api.wizard_camera")
 
 
-def create_app(config: dict | None = None, runtime=None) -> Flask:
+def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> Flask:
     """Build the seapose web app.
 
     Parameters
     ----------
-    config : dict, optional
-        Overrides of ``DEFAULTS`` (Flask config keys), e.g. ``{"AUTH": False}``.
+    cfg : app.config.Config, optional
+        The configuration (default: ``load_config()``, the same file, env and XDG folders as
+        every command).
     runtime : app.runtime.Runtime, optional
         The running pipeline; stored in ``app.extensions["seapose"]``. Without one,
         data endpoints answer 503.
+    overrides : mapping, optional
+        Flask config keys over those of ``cfg`` (tests: ``{"TESTING": True, "AUTH": False}``).
 
     Returns
     -------
     flask.Flask
     """
+    if cfg is None:
+        from app.config import load_config
+
+        cfg = load_config()
     app = Flask(__name__, static_folder=None)
-    app.config.from_mapping(DEFAULTS)
-    if config:
-        app.config.from_mapping(config)
+    app.config.from_mapping(flask_settings(cfg))
+    if overrides:
+        app.config.from_mapping(overrides)
     if app.config["AUTH"] and not app.config["API_TOKEN"]:
         tf = app.config["TOKEN_FILE"]
         token_path = Path(tf) if tf else Path(app.config["CONFIG_DIR"]) / "api_token"

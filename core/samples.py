@@ -123,12 +123,16 @@ class Frame:
         Frame counter of the source (gaps mean dropped frames).
     T_world_cam_true : Pose or None
         Ground truth, only from the simulator or a recording that has it.
+    encoded : bytes or None
+        The PNG / JPEG bytes ``image`` was decoded from, when there are any (a recorder then
+        writes them as they are instead of compressing the pixels again).
     """
 
     t_ns: int
     image: np.ndarray
     seq: int = 0
     T_world_cam_true: Pose | None = None
+    encoded: bytes | None = field(default=None, repr=False)
 
     @property
     def gray(self) -> np.ndarray:

@@ -48,11 +48,13 @@ def as_recorded(calibration, tagmap):
 
 
 def run(args) -> int:
-    from app.commands.serve import open_configured_source, pipeline_options
+    from app.compose import open_source, pipeline_options
     from app.config import ConfigError, load_config
+    from app.outputs.base import OutputContext
+    from app.outputs.recorder import RecorderOutput
+    from app.outputs.tum import TumOutput
     from core.errors import SourceError
     from core.samples import Frame
-    from core.tum import tum_line
     from drivers.errors import DriverError
     from drivers.recording import format as rf
     from drivers.recording.writer import Recorder, RecorderError
@@ -77,9 +79,9 @@ def run(args) -> int:
         print(f"seapose record: {exc}", file=sys.stderr)
         return 2
     try:
-        rig, _, _ = open_configured_source(cfg, args.source, seed=args.seed,
-                                           realtime=args.realtime or kind == "live",
-                                           duration_s=args.duration if kind == "sim" else None)
+        rig, _, _ = open_source(cfg, args.source, seed=args.seed,
+                                realtime=args.realtime or kind == "live",
+                                duration_s=args.duration if kind == "sim" else None)
     except (SourceError, DriverError, OSError, KeyError, ValueError) as exc:
         print(f"seapose record: cannot open source {args.source!r}: {exc}", file=sys.stderr)
         return 1
@@ -92,8 +94,13 @@ def run(args) -> int:
         print(f"seapose record: {exc}", file=sys.stderr)
         return 1
     pipe = Pipeline(calibration, tagmap, pipeline_options(cfg, dead_reckoning=True))
-    truth = getattr(rig, "ground_truth", None)
-    tum = open(args.out_tum, "w", encoding="ascii") if args.out_tum else None  # noqa: SIM115
+    recorder = RecorderOutput(rec, ground_truth=getattr(rig, "ground_truth", None))
+    outputs = [recorder]
+    if args.out_tum:
+        outputs.append(TumOutput(args.out_tum, blocking=kind == "sim"))
+    context = OutputContext(calibration, tagmap, pipe.estimate)
+    for out in outputs:
+        out.start(context)
     wall0 = time.perf_counter()
     t0 = None
     try:
@@ -106,32 +113,25 @@ def run(args) -> int:
                 truth_seen = event.T_world_cam_true
                 if truth_seen is not None:
                     truth_seen = rf.decode_pose(rf.encode_pose(event.t_ns, truth_seen))[1]
-                seen = replace(event, image=rf.decode_pixels(encoded), T_world_cam_true=truth_seen)
+                seen = replace(event, image=rf.decode_pixels(encoded), T_world_cam_true=truth_seen,
+                               encoded=encoded)
                 result = pipe.process_frame(seen)
-                rec.write_frame(event, encoded)
-                if event.T_world_cam_true is not None:
-                    rec.write_ground_truth(event.t_ns, event.T_world_cam_true)
-                if tum is not None and result.fused_T_world_cam is not None:
-                    tum.write(tum_line(result.t_ns, result.fused_T_world_cam) + "\n")
+                for out in outputs:
+                    out.on_frame(seen, result)
             else:
                 pipe.process_imu(rf.decode_imu(rf.encode_imu(event)))  # as a replay reads it
-                est = pipe.estimate()
-                rec.write_imu(event)
-                if est is not None:
-                    rec.write_estimate(event.t_ns, est.T_world_cam)
-                gt = truth(event.t_ns) if truth is not None else None
-                if gt is not None:
-                    rec.write_ground_truth(event.t_ns, gt)
-            if not rec.active:
+                for out in outputs:
+                    out.on_imu(event)
+            if not recorder.active:
                 log.error("the recorder stopped (%s); ending the run", rec.status()["state"])
                 break
     except KeyboardInterrupt:
         log.info("interrupted: finishing the recording")
     finally:
-        status = rec.close()
+        status = recorder.close()
+        for out in outputs[1:]:
+            out.close()
         rig.close()
-        if tum is not None:
-            tum.close()
     status.update({"wall_s": round(time.perf_counter() - wall0, 3), "frames": pipe.n_frames,
                    "imu_samples": pipe.n_imu, "detections": pipe.n_detections, "source": args.source})
     print(json.dumps(status))

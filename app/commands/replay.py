@@ -24,7 +24,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from app.commands.serve import pipeline_options
+    from app.compose import pipeline_options
     from app.config import ConfigError, load_config
     from drivers.recording.format import RecordingError
     from drivers.recording.replay import ReplayRig

@@ -22,41 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no token for state-changing requests (closed lab network only)")
     parser.add_argument("--viser-port", type=int, default=None, help="3D view port (default 8081; 0: off)")
     parser.add_argument("--config", type=Path, default=None, help="config.toml (default: in the config dir)")
-    parser.add_argument("--max-streams", type=int, default=16, help="most concurrent SSE streams")
-    parser.add_argument("--max-video", type=int, default=6, help="most concurrent MJPEG streams")
-
-
-_ATTITUDE = {"none": "off", "roll_pitch": "roll_pitch", "roll_pitch_yaw": "full"}
-
-
-def pipeline_options(cfg, *, dead_reckoning: bool = False):
-    """The pipeline's options from the ``[filter]`` section (unset keys keep the filter's defaults)
-    and ``tags.tracking``: the same for ``serve``, ``record`` and ``replay`` (which also
-    dead-reckon, ``dead_reckoning``, for the evaluation)."""
-    from dataclasses import replace
-
-    from fusion.filter import FilterOptions
-    from fusion.pipeline import PipelineOptions
-    from fusion.tag_tracking import TrackingOptions
-
-    f = cfg.filter
-    opts = FilterOptions()
-    noise = {k: getattr(f, k) for k in ("accel_noise_density", "gyro_noise_density",
-                                         "accel_bias_random_walk", "gyro_bias_random_walk")
-             if getattr(f, k) is not None}
-    if noise:
-        opts = replace(opts, noise=replace(opts.noise, **noise))
-    if f.pixel_sigma_px is not None:
-        opts = replace(opts, pixel_sigma_px=f.pixel_sigma_px)
-    if f.attitude_source is not None:
-        opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
-    log.info("filter options: %s", opts.to_dict())
-    return PipelineOptions(filter=opts, tracking=TrackingOptions(enabled=cfg.tags.tracking),
-                           dead_reckoning=dead_reckoning)
+    parser.add_argument("--max-streams", type=int, default=None,
+                        help="most concurrent SSE streams (default: server.max_sse_streams, 16)")
+    parser.add_argument("--max-video", type=int, default=None,
+                        help="most concurrent MJPEG streams (default: server.max_mjpeg_streams, 6)")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
-    o: dict = {"server.host": args.host, "server.port": args.port}
+    o: dict = {"server.host": args.host, "server.port": args.port,
+               "server.max_sse_streams": args.max_streams, "server.max_mjpeg_streams": args.max_video}
     if args.no_auth:
         o["server.auth"] = False
     if args.viser_port:
@@ -71,105 +45,25 @@ def _overrides(args: argparse.Namespace) -> dict:
     return o
 
 
-def open_configured_source(cfg, source: str, **overrides):
-    """The rig named by ``source`` with what the configuration says: the calibration file (unless it
-    is the default), the tag map file for ``live`` and ``replay`` (the simulators bring their own),
-    ports and camera settings; ``overrides`` replace ``cfg.rig_options()`` entries.
-
-    Returns
-    -------
-    (rig, calibration store, its ``LoadResult``)
-    """
-    from calibration_store.store import CalibrationStore, TagMapStore
-    from drivers.registry import open_rig, parse_source
-
-    kind, _ = parse_source(source)
-    cal_store = CalibrationStore(Path(cfg.paths.calibration))
-    res = cal_store.load()
-    tagmap = None
-    if kind in ("live", "replay"):
-        tm_res = TagMapStore(Path(cfg.tags.map)).load()
-        if not tm_res.ok:
-            log.error("%s", tm_res.error)
-        tagmap = None if tm_res.is_default else tm_res.tagmap
-    rig = open_rig(source, calibration=None if res.is_default else res.calibration, tagmap=tagmap,
-                   **{**cfg.rig_options(), **overrides})
-    return rig, cal_store, res
-
-
-def build(args: argparse.Namespace):
-    """Load the configuration, open the source, start the runtime and build the app.
-
-    Returns
-    -------
-    (app, runtime, viz, cfg) : the Flask app, ``app.runtime.Runtime``, ``app.viz3d.Viz3D`` or None,
-    ``app.config.Config``.
-    """
-    from app.config import load_config
-    from app.runtime import Runtime, RuntimeOptions
-    from app.server import create_app
-    from calibration_store.store import TagMapStore
-    from drivers.registry import parse_source
-
-    cfg = load_config(args.config, overrides=_overrides(args))
-    config_dir = Path(cfg.paths.config_dir)
-    source = cfg.source_spec
-    rig, cal_store, res = open_configured_source(cfg, source)
-
-    runtime = Runtime(rig, store=cal_store, calibration_error=res.error,
-                      options=RuntimeOptions(pipeline=pipeline_options(cfg),
-                                             recording_min_free_bytes=int(cfg.recording.min_free_mb) << 20))
-    runtime.start()
-    viser_port = None if args.viser_port == 0 else cfg.server.viser_port
-    app = create_app({
-        "AUTH": cfg.server.auth,
-        "CONFIG_DIR": str(config_dir),
-        "TOKEN_FILE": str(cfg.server.token_file),
-        "DATA_DIR": str(cfg.recording.dir or config_dir),
-        "RECORDINGS_DIR": str(cfg.recording.dir or config_dir / "recordings"),
-        "VISER_PORT": viser_port,
-        "MAX_SSE_STREAMS": args.max_streams,
-        "MAX_MJPEG_STREAMS": args.max_video,
-        "SOURCE": source,
-        "SEAPOSE_CONFIG": cfg,
-    }, runtime=runtime)
-    # The simulator draws its own world: tag-map edits then stay in memory (shown as not persistent).
-    if parse_source(source)[0] == "live":
-        app.extensions["seapose.tagmap_store"] = TagMapStore(Path(cfg.tags.map))
-    viz = None
-    if viser_port:
-        from app.viz3d import Viz3D
-
-        viz = Viz3D(runtime, host=cfg.server.host, port=viser_port)
-        try:
-            viz.start()
-            app.config["VISER_PORT"] = viz.port
-        except OSError as exc:
-            log.error("3D view not started (port %d: %s); the dashboard shows the 2D plot only",
-                      viser_port, exc)
-            app.config["VISER_PORT"] = None
-            viz = None
-    return app, runtime, viz, cfg
-
-
 def run(args: argparse.Namespace) -> int:
-    from app.config import ConfigError
+    from app.compose import build_server
+    from app.config import ConfigError, load_config
     from app.server import create_wsgi_server
     from core.errors import SourceError
     from drivers.errors import DriverError
 
     try:
-        app, runtime, viz, cfg = build(args)
+        cfg = load_config(args.config, overrides=_overrides(args))
+        built = build_server(cfg, viz3d=args.viser_port != 0)
     except (ConfigError, SourceError, DriverError, OSError) as exc:
         log.error("cannot start: %s", exc)
         return 2
+    app = built.app
     try:
         server = create_wsgi_server(app, cfg.server.host, cfg.server.port)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", cfg.server.host, cfg.server.port, exc)
-        if viz is not None:
-            viz.stop()
-        runtime.stop()
+        built.close()
         return 2
     shown = "localhost" if cfg.server.host in ("0.0.0.0", "::") else cfg.server.host
     url = f"http://{shown}:{server.effective_port}/"
@@ -198,7 +92,5 @@ def run(args: argparse.Namespace) -> int:
             server.close()
         except Exception:  # noqa: BLE001 - already closed
             pass
-        if viz is not None:
-            viz.stop()
-        runtime.stop()
+        built.close()
     return 0

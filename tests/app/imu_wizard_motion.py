@@ -102,7 +102,8 @@ def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0
     """Emulated BNO055 on a pty (scripted motion) -> real driver -> live rig -> runtime -> waitress."""
     from live_server_fixtures import free_port
 
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app, create_wsgi_server
     from calibration_store.schema import Calibration, TagMap
     from calibration_store.store import CalibrationStore
@@ -114,9 +115,9 @@ def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0
     emu = Bno055Emulator(motion, autocal_s=None, boot_s=0.05).start()
     store = CalibrationStore(config_dir / "calibration.json")
     rig = LiveRig(LiveImuSource(emu.port, calibration=None), None, Calibration(), TagMap())
-    rt = Runtime(rig, store=store)
+    rt = build_runtime(Config(), rig, store=store)
     rt.start()
-    app = create_app({"AUTH": True, "API_TOKEN": token, "CONFIG_DIR": str(config_dir),
+    app = create_app(overrides={"AUTH": True, "API_TOKEN": token, "CONFIG_DIR": str(config_dir),
                       "IMU_WIZARD_FACE_HOLD_S": face_hold_s}, runtime=rt)
     port = free_port()
     server = create_wsgi_server(app, "127.0.0.1", port)

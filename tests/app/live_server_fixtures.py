@@ -10,7 +10,8 @@ from pathlib import Path
 
 import requests
 
-from app.runtime import Runtime
+from app.compose import build_runtime
+from app.config import Config
 from app.server import create_app, create_wsgi_server
 from calibration_store.store import CalibrationStore
 from drivers.sim.rig import SimRig
@@ -33,7 +34,7 @@ def make_rig(scenario: str = "tank", seed: int = 0) -> SimRig:
 class LiveServer:
     url: str
     app: object
-    runtime: Runtime
+    runtime: object  # app.runtime.Runtime
     server: object
     thread: threading.Thread
     config_dir: Path
@@ -91,12 +92,12 @@ def start_live_server(config_dir: Path, *, rig=None, auth: bool = True, extra: d
     """Runtime + app + waitress on a free port, serving in a background thread."""
     rig = rig or make_rig()
     store = CalibrationStore(config_dir / "calibration.json")
-    runtime = Runtime(rig, store=store)
+    runtime = build_runtime(Config(), rig, store=store)
     runtime.start()
     config = {"AUTH": auth, "API_TOKEN": TOKEN if auth else None, "CONFIG_DIR": str(config_dir),
               "DATA_DIR": str(config_dir)}
     config.update(extra or {})
-    app = create_app(config, runtime=runtime)
+    app = create_app(overrides=config, runtime=runtime)
     port = free_port()
     server = create_wsgi_server(app, "127.0.0.1", port, threads=threads)
     thread = threading.Thread(target=server.run, name="waitress-test", daemon=True)

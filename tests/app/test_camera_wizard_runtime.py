@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 
-from app.runtime import Runtime
+from app.compose import build_runtime
+from app.config import Config
 from app.server import create_app
 from calibration_store.schema import Extrinsics
 from calibration_store.store import CalibrationStore
@@ -20,9 +21,11 @@ def test_real_runtime_session_reaches_good_enough_and_saves(tmp_path):
     script = operator_script(probe.board, probe.camera, seed=3, hold=5, move=3)
     camera = SimBoardCamera(script=script, realtime=True, fps=30.0, seed=3)
     store = CalibrationStore(tmp_path / "calibration.json")
-    rt = Runtime(SimBoardRig(camera), store=store)
+    rt = build_runtime(Config(), SimBoardRig(camera), store=store)
     rt.start()
-    app = create_app({"AUTH": False, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path)}, runtime=rt)
+    app = create_app(overrides={
+        "AUTH": False, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
+        "RECORDINGS_DIR": str(tmp_path)}, runtime=rt)
     client = app.test_client()
     try:
         assert client.post(f"{BASE}/start", json={}).status_code == 200

@@ -22,7 +22,7 @@ BASE = "/api/v1/wizards/camera"
 def session(tmp_path):
     store = CalibrationStore(tmp_path / "calibration.json")
     rt = BoardRuntime(quick_camera(seed=1), store=store)
-    app = create_app({"TESTING": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
+    app = create_app(overrides={"TESTING": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
     client = app.test_client()
     yield rt, client, store
     wiz = app.extensions.get("seapose.camera_wizard")
@@ -146,7 +146,7 @@ def test_mjpeg_stream_sends_annotated_frames(session):
 def test_charuco_session_with_partial_close_ups(tmp_path):
     board = BoardSpec("charuco", 7, 5, 0.035, dictionary="DICT_4X4_50")
     rt = BoardRuntime(quick_camera(board, seed=2))
-    app = create_app({"TESTING": True, "AUTH": False, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
+    app = create_app(overrides={"TESTING": True, "AUTH": False, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
     client = app.test_client()
     try:
         assert client.post(f"{BASE}/start", json={"board": board.to_dict()}).status_code == 200

@@ -38,7 +38,8 @@ def _source_recording(path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app, create_wsgi_server
     from drivers.recording.replay import ReplayRig
 
@@ -47,9 +48,10 @@ def server(tmp_path_factory):
     _source_recording(src)
     data = root / "data"
     data.mkdir()
-    rt = Runtime(ReplayRig(src, speed=1.0, loop=True))
+    rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app({"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data),
+    app = create_app(overrides={
+        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
                       "CONFIG_DIR": str(root / "cfg")}, runtime=rt)
     port = _port()
     srv = create_wsgi_server(app, "127.0.0.1", port)

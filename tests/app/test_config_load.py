@@ -252,7 +252,7 @@ def test_config_is_frozen_and_comparable():
 
 
 def test_tags_tracking_reaches_the_pipeline(tmp_path):
-    from app.commands.serve import pipeline_options
+    from app.compose import pipeline_options
 
     assert pipeline_options(load_config(env={"HOME": str(tmp_path)})).tracking.enabled is True
     cfg = load_config(env={"HOME": str(tmp_path), "SEAPOSE_TAGS_TRACKING": "off"})

@@ -17,7 +17,8 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app
     from drivers.recording.replay import ReplayRig
 
@@ -27,10 +28,11 @@ def setup(tmp_path_factory):
     data = root / "data"
     data.mkdir()
     (data / "junk.mcap").write_bytes(b"not a recording at all")
-    rt = Runtime(ReplayRig(src, speed=1.0, loop=True))
+    rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app({"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "CONFIG_DIR": str(root / "c"),
-                      "TESTING": True}, runtime=rt)
+    app = create_app(overrides={
+        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
+        "CONFIG_DIR": str(root / "c"), "TESTING": True}, runtime=rt)
     yield app.test_client(), data
     rt.stop()
 

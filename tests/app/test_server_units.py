@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from app.auth import load_or_create_token, token_matches
+from app.outputs.viz3d import ThinnedTrack
 from app.overlay import draw_overlay, encode_jpeg, pose_text
 from app.runtime import Broadcaster
 from app.streams import StreamHub, StreamLimitReached, sse_events, sse_message
 from app.telemetry import Telemetry, warnings_for
-from app.viz3d import ThinnedTrack, pose_of
 
 
 def test_token_made_once_mode_0600_and_reused(tmp_path):
@@ -107,14 +107,6 @@ def test_thinned_track_stays_bounded():
     assert np.all(np.diff(pts[:, 0]) > 0)
     assert tr.segments().shape == (len(tr) - 1, 2, 3)
     assert not tr.add(pts[-1] + 0.001)
-
-
-def test_pose_of_flat_and_nested():
-    flat = {"position": [1, 2, 3], "orientation_wxyz": [2, 0, 0, 0]}
-    p, q = pose_of(flat)
-    assert list(p) == [1, 2, 3] and list(q) == [1, 0, 0, 0]
-    assert pose_of({"T_world_cam": flat})[0][2] == 3
-    assert pose_of(None) is None and pose_of({"position": [1, 2]}) is None
 
 
 def test_telemetry_sample_and_warnings(tmp_path):

@@ -27,7 +27,9 @@ def server(tmp_path, port):
 
     store = CalibrationStore(tmp_path / "calibration.json")
     rt = BoardRuntime(quick_camera(seed=1), store=store)
-    app = create_app({"API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path)}, runtime=rt)
+    app = create_app(overrides={
+        "API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
+        "RECORDINGS_DIR": str(tmp_path)}, runtime=rt)
     srv = create_wsgi_server(app, "127.0.0.1", port)
     thread = threading.Thread(target=srv.run, daemon=True, name="waitress-camera-wizard")
     thread.start()

@@ -19,15 +19,14 @@ pytestmark = pytest.mark.browser
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     chromium_or_skip()
-    from app.viz3d import Viz3D
+    from app.outputs.viz3d import Viz3D
 
     srv = start_live_server(tmp_path_factory.mktemp("cfg"))
-    viz = Viz3D(srv.runtime, host="127.0.0.1", port=free_port())
-    viz.start()
+    viz = Viz3D(host="127.0.0.1", port=free_port())
+    srv.runtime.add_output(viz)  # the runtime runs: started at once, fed from the next event
     srv.viz = viz  # the iframe is switched on only in the 3D test (software WebGL is costly on 2 cores)
     yield srv
-    viz.stop()
-    srv.close()
+    srv.close()  # the runtime closes its outputs, the 3D view among them
 
 
 def test_dashboard_loads_offline_with_live_video_and_imu(live, tmp_path):

@@ -1,4 +1,9 @@
-"""The 3D view: a viser server in this process (its own port) showing tags, camera, IMU and trajectories."""
+"""The 3D view output: a viser server in this process (its own port) showing tags, camera, IMU and
+trajectories.
+
+``on_imu`` / ``on_frame`` only keep the latest poses (under a lock, at ``rate_hz``); the view's
+own thread draws them, so viser never runs on the pipeline thread.
+"""
 
 from __future__ import annotations
 
@@ -9,26 +14,14 @@ import time
 
 import numpy as np
 
-from core.geometry import quat_to_rotmat, rotmat_to_quat
+from app.outputs.base import OutputContext, OutputHealth
+from core.geometry import Pose, quat_to_rotmat, rotmat_to_quat
+from core.samples import Frame, ImuSample
+from fusion.pipeline import FrameResult
 
 log = logging.getLogger(__name__)
 
 COLORS = {"fused": (30, 110, 255), "tag": (255, 140, 0), "truth": (40, 180, 60)}
-
-
-def pose_of(d: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
-    """(position (3,), q_wxyz (4,)) from a pose dict of the runtime (flat, or under ``T_world_cam``)."""
-    if not isinstance(d, dict):
-        return None
-    if "position" not in d and isinstance(d.get("T_world_cam"), dict):
-        d = d["T_world_cam"]
-    p, q = d.get("position"), d.get("orientation_wxyz")
-    if p is None or q is None:
-        return None
-    p, q = np.asarray(p, float), np.asarray(q, float)
-    if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        return None
-    return p, q / max(np.linalg.norm(q), 1e-12)
 
 
 class ThinnedTrack:
@@ -74,21 +67,30 @@ class ThinnedTrack:
         return len(self._pts)
 
 
+def _pq(pose: Pose | None) -> tuple[np.ndarray, np.ndarray] | None:
+    return None if pose is None else (pose.t, pose.q_wxyz)
+
+
 class Viz3D:
-    """Runs viser on ``host:port`` and mirrors the runtime into it at ``rate_hz``.
+    """Runs viser on ``host:port`` and shows the poses it is fed, at ``rate_hz``.
+
+    ``open()`` binds the port (``OSError`` if it is taken); ``start(context)`` draws the tag map
+    and the camera (again when the context changes) and starts the drawing thread.
 
     Parameters
     ----------
-    runtime : app.runtime.Runtime
     host, port : str, int
         Where viser listens (the dashboard embeds ``http://<pi>:<port>/`` in an iframe).
     rate_hz : float
         Pose updates a second, each in one ``server.atomic()`` block.
+    max_points : int
+        Most points kept of each trajectory.
     """
 
-    def __init__(self, runtime, host: str = "127.0.0.1", port: int = 8081, *, rate_hz: float = 30.0,
+    name = "viz3d"
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8081, *, rate_hz: float = 30.0,
                  max_points: int = 1500, track_period_s: float = 1.0):
-        self.runtime = runtime
         self.host = host
         self.port = port
         self.rate_hz = rate_hz
@@ -100,18 +102,62 @@ class Viz3D:
         self.server = None
         self.updates = 0
         self._tagmap_drawn = None
+        self.context: OutputContext | None = None
+        self.stats = OutputHealth()
+        self._poses_lock = threading.Lock()
+        # latest Pose of each kind, and T_world_imu of the fused estimate
+        self._poses: dict[str, Pose | None] = {"fused": None, "tag": None, "truth": None, "imu": None}
+        self._t_fused = 0.0
 
-    def start(self) -> None:
+    # -- the output protocol (pipeline thread) ----------------------------------------------
+    def open(self) -> None:
+        """Start viser on ``host:port`` (``port`` becomes the one bound)."""
         import viser
 
         self.server = viser.ViserServer(host=self.host, port=self.port, label="seapose 3D", verbose=False)
         self.port = self.server.get_port()
+
+    def start(self, context: OutputContext) -> None:
+        self.context = context
+        if self.server is None:
+            self.open()
+        if self._thread is None:
+            self._build_scene()
+
+    def on_imu(self, sample: ImuSample) -> None:
+        now = time.monotonic()
+        if now - self._t_fused < 1.0 / self.rate_hz or self.context is None:
+            return
+        self._t_fused = now
+        est = self.context.estimate()
+        if est is not None:
+            with self._poses_lock:
+                self._poses["fused"], self._poses["imu"] = est.T_world_cam, est.T_world_imu
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        with self._poses_lock:
+            if result.tag_pose is not None:
+                self._poses["tag"] = result.tag_pose.T_world_cam
+            if frame.T_world_cam_true is not None:
+                self._poses["truth"] = frame.T_world_cam_true
+
+    def health(self) -> dict:
+        state = "running" if self._thread is not None and self._thread.is_alive() else "stopped"
+        h = self.stats.to_dict(state)
+        h["port"] = self.port
+        return h
+
+    def close(self) -> None:
+        self.stop()
+
+    # -- the drawing thread -----------------------------------------------------------------
+    def _build_scene(self) -> None:
         s = self.server
         s.gui.configure_theme(show_share_button=False, show_logo=False, control_width="small")
         s.scene.set_up_direction("+z")
         s.scene.world_axes.visible = True
         s.scene.add_grid("/grid", width=10.0, height=10.0, cell_size=0.5, plane="xy")
-        cam = self.runtime.calibration.camera
+        cam = self.context.calibration.camera
         w, h = cam.image_size
         fov_y = 2.0 * math.atan2(h / 2.0, cam.fy)
         self.h_cam = s.scene.add_camera_frustum("/camera", fov=fov_y, aspect=w / h, scale=0.15,
@@ -151,7 +197,7 @@ class Viz3D:
                 log.exception("stopping viser")
 
     def _draw_tagmap(self) -> None:
-        tagmap = self.runtime.tagmap
+        tagmap = self.context.tagmap
         self._tagmap_drawn = tagmap
         s = self.server
         try:
@@ -177,8 +223,10 @@ class Viz3D:
                 self._tick(redraw)
                 if redraw:
                     t_tracks = time.monotonic()
-            except Exception:  # noqa: BLE001 - the 3D view must never take the server down
-                log.exception("3D view update failed")
+            except Exception as exc:  # noqa: BLE001 - the 3D view must never take the server down
+                if self.stats.errors == 0:
+                    log.exception("3D view update failed")
+                self.stats.failed(exc)
                 self._stop.wait(1.0)
             next_t += period
             delay = next_t - time.monotonic()
@@ -188,12 +236,12 @@ class Viz3D:
             self._stop.wait(delay)
 
     def _tick(self, redraw_tracks: bool) -> None:
-        rt = self.runtime
-        if rt.tagmap is not self._tagmap_drawn:
+        ctx = self.context
+        if ctx.tagmap is not self._tagmap_drawn:
             self._draw_tagmap()
-        snap = rt.snapshot()
-        poses = {"fused": pose_of(snap.get("fused")), "tag": pose_of(snap.get("pose")),
-                 "truth": pose_of(snap.get("truth"))}
+        with self._poses_lock:
+            latest = dict(self._poses)
+        poses = {"fused": _pq(latest["fused"]), "tag": _pq(latest["tag"]), "truth": _pq(latest["truth"])}
         for k, pq in poses.items():
             if pq is not None:
                 self.tracks[k].add(pq[0])
@@ -204,9 +252,9 @@ class Viz3D:
             self.h_cam.visible = show_cam
             if cam_pose is not None:
                 self.h_cam.position, self.h_cam.wxyz = cam_pose[0], cam_pose[1]
-                imu_pose = pose_of((snap.get("fused") or {}).get("T_world_imu"))
+                imu_pose = _pq(latest["imu"]) if poses["fused"] is not None else None
                 if imu_pose is None:  # tag-only: the IMU through the extrinsic
-                    R_imu_cam = rt.calibration.extrinsics.T_imu_cam.R
+                    R_imu_cam = ctx.calibration.extrinsics.T_imu_cam.R
                     R_world_imu = quat_to_rotmat(cam_pose[1]) @ R_imu_cam.T
                     imu_pose = (cam_pose[0], rotmat_to_quat(R_world_imu))
                 self.h_imu.position, self.h_imu.wxyz = imu_pose
@@ -225,3 +273,4 @@ class Viz3D:
                 elif k in self.h_tracks:
                     self.h_tracks[k].visible = visible
         self.updates += 1
+        self.stats.sent("updates")

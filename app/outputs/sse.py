@@ -1,0 +1,66 @@
+"""The SSE output: the runtime's ``imu``, ``pose`` and ``detections`` events for the dashboard.
+
+Publishing only appends to each subscriber's bounded queue (``app.runtime.Broadcaster``: the
+oldest message is dropped for a slow browser), so it never blocks the pipeline. The rates are
+``[outputs.sse]``'s.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from app.outputs.base import OutputContext, OutputHealth
+from core.samples import Frame, ImuSample
+from fusion.pipeline import FrameResult
+
+log = logging.getLogger(__name__)
+
+
+class SseOutput:
+    """Publishes on ``runtime.bus`` what ``runtime`` keeps in its snapshot.
+
+    Parameters
+    ----------
+    runtime : app.runtime.Runtime
+    imu_hz, pose_hz : float
+        Rates of the "imu" and "pose" events (every frame gives one "detections" event).
+    """
+
+    name = "sse"
+
+    def __init__(self, runtime, *, imu_hz: float = 20.0, pose_hz: float = 30.0):
+        if not (imu_hz > 0 and pose_hz > 0):
+            raise ValueError("SSE rates must be > 0 Hz")
+        self.runtime = runtime
+        self.imu_period_s = 1.0 / imu_hz
+        self.pose_period_s = 1.0 / pose_hz
+        self._t = {"imu": 0.0, "pose": 0.0}
+        self.stats = OutputHealth()
+
+    def start(self, context: OutputContext) -> None:
+        """Nothing to set up: the payloads come from the runtime's snapshot."""
+
+    def on_imu(self, sample: ImuSample) -> None:
+        now = time.monotonic()
+        bus = self.runtime.bus
+        if now - self._t["imu"] >= self.imu_period_s:
+            self._t["imu"] = now
+            bus.publish("imu", self.runtime.snapshot()["imu"])
+            self.stats.sent("imu")
+        if now - self._t["pose"] >= self.pose_period_s and self.runtime.refresh_fused() is not None:
+            self._t["pose"] = now
+            bus.publish("pose", self.runtime.pose_payload())
+            self.stats.sent("pose")
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        self.runtime.bus.publish("detections", self.runtime.detections_event())
+        self.stats.sent("detections")
+
+    def health(self) -> dict:
+        h = self.stats.to_dict("running")
+        h["subscribers"] = self.runtime.bus.n_subscribers
+        return h
+
+    def close(self) -> None:
+        """Subscribers end with the server; nothing is owned here."""
