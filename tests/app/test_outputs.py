@@ -1,0 +1,177 @@
+"""The output protocol: QueuedOutput's queue and thread, the runtime feeding outputs, health lines."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.compose import build_runtime
+from app.config import Config
+from app.outputs.base import Output, OutputContext, QueuedOutput
+from app.outputs.recorder import RecorderOutput
+from app.outputs.sse import SseOutput
+from app.outputs.tum import TumOutput
+from app.outputs.viz3d import Viz3D
+from core.samples import Frame, ImuSample
+from fusion.pipeline import run_headless
+
+
+def _imu(k: int) -> ImuSample:
+    return ImuSample(k * 10_000_000, np.zeros(3), np.zeros(3))
+
+
+class Collect(QueuedOutput):
+    """Keeps what it handled; ``gate`` holds its thread until set."""
+
+    name = "collect"
+
+    def __init__(self, fail_on: int | None = None, **kw):
+        super().__init__(**kw)
+        self.seen: list[int] = []
+        self.gate = threading.Event()
+        self.gate.set()
+        self.fail_on = fail_on
+        self.opened_on = self.closed_on = None
+
+    def opened(self) -> None:
+        self.opened_on = threading.current_thread().name
+
+    def handle(self, kind, event, result) -> None:
+        self.gate.wait(10)
+        if event.t_ns == self.fail_on:
+            raise OSError("disk gone")
+        self.seen.append(event.t_ns)
+
+    def closed(self) -> None:
+        self.closed_on = threading.current_thread().name
+
+
+def _ctx() -> OutputContext:
+    from calibration_store.schema import Calibration, TagMap
+
+    return OutputContext(Calibration(), TagMap(), lambda: None)
+
+
+def test_every_output_implements_the_protocol():
+    for cls in (Collect, RecorderOutput, SseOutput, TumOutput, Viz3D):
+        for method in ("start", "on_imu", "on_frame", "health", "close"):
+            assert callable(getattr(cls, method, None)), (cls, method)
+    assert isinstance(Collect(), Output)
+
+
+def test_queued_output_handles_in_order_on_its_own_thread_and_drains_on_close():
+    out = Collect(blocking=True, max_queue=4)
+    out.start(_ctx())
+    for k in range(50):
+        out.on_imu(_imu(k))
+    out.close()
+    assert out.seen == [k * 10_000_000 for k in range(50)]
+    assert out.opened_on == out.closed_on == "output-collect"
+    h = out.health()
+    assert h["state"] == "closed" and h["counts"] == {"sent": 50} and h["errors"] == 0
+
+
+def test_queued_output_never_blocks_the_caller_and_counts_what_it_drops():
+    out = Collect(max_queue=3)
+    out.gate.clear()  # the output's thread is stuck (a slow link)
+    out.start(_ctx())
+    t0 = time.monotonic()
+    for k in range(20):
+        out.on_imu(_imu(k))
+    assert time.monotonic() - t0 < 5.0  # 20 puts return at once; only a hung put could take seconds
+    out.gate.set()
+    out.close()
+    h = out.health()
+    # one item may have left the queue before the gate held the thread: 3 or 4 handled, the rest dropped
+    assert len(out.seen) in (3, 4) and h["counts"]["dropped"] == 20 - len(out.seen)
+
+
+def test_queued_output_error_is_counted_shown_and_survived():
+    out = Collect(blocking=True, fail_on=20_000_000)
+    out.start(_ctx())
+    for k in range(5):
+        out.on_imu(_imu(k))
+    out.close()
+    h = out.health()
+    assert out.seen == [0, 10_000_000, 30_000_000, 40_000_000]
+    assert h["errors"] == 1 and h["last_error"] == "OSError: disk gone"
+
+
+def test_events_before_start_or_after_close_are_dropped_not_lost_silently():
+    out = Collect()
+    out.on_imu(_imu(0))
+    out.start(_ctx())
+    out.close()
+    out.on_imu(_imu(1))
+    assert out.seen == [] and out.health()["counts"]["dropped"] == 2
+
+
+class Probe:
+    """A plain (not queued) output that records the call order; raises on its third frame."""
+
+    name = "probe"
+
+    def __init__(self):
+        self.calls: list[str] = []
+        self.frames = 0
+
+    def start(self, context):
+        self.calls.append("start")
+        self.context = context
+
+    def on_imu(self, sample):
+        self.calls.append("imu")
+        self.estimate = self.context.estimate()
+
+    def on_frame(self, frame, result):
+        self.frames += 1
+        self.calls.append("frame")
+        assert isinstance(frame, Frame) and result.t_ns == frame.t_ns
+        if self.frames == 3:
+            raise RuntimeError("probe broke")
+
+    def health(self):
+        return {"state": "running", "frames": self.frames}
+
+    def close(self):
+        self.calls.append("close")
+
+
+def test_runtime_feeds_outputs_and_reports_one_health_line_each(sim_rig):
+    rig = sim_rig(duration_s=1.0)
+    rt = build_runtime(Config(), rig)
+    probe = Probe()
+    rt.add_output(probe)
+    rt.start()
+    deadline = time.monotonic() + 120
+    while rt.status()["state"] != "ended" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    st = rt.status()
+    rt.stop()
+    assert st["state"] == "ended"
+    assert probe.calls[0] == "start" and probe.calls[-1] == "close"
+    assert probe.calls.count("frame") == 30 and probe.calls.count("imu") == 100
+    assert probe.estimate is not None  # the fused estimate at the last sample, built on demand
+    # the output that raised went on being fed; its failure is counted in its health line
+    assert st["outputs"]["probe"] == {"state": "running", "frames": 30, "call_failures": 1}
+    assert set(st["outputs"]) == {"sse", "probe"}
+    assert st["outputs"]["sse"]["counts"]["detections"] == 30
+
+
+def test_tum_output_writes_the_lines_of_the_headless_run(sim_rig, tmp_path):
+    ref = tmp_path / "ref.tum"
+    out = TumOutput(tmp_path / "out.tum", blocking=True)
+    out.start(_ctx())
+    run_headless(sim_rig(duration_s=1.0), out_tum=ref, on_frame=lambda r: out.on_frame(None, r))
+    out.close()
+    lines = (tmp_path / "out.tum").read_text().splitlines()
+    assert lines and lines == ref.read_text().splitlines() and out.lines == len(lines)
+    assert len(lines[0].split()) == 8
+
+
+def test_queued_output_refuses_a_queue_of_nothing():
+    with pytest.raises(ValueError):
+        Collect(max_queue=0)
