@@ -127,7 +127,9 @@ class ImuConfig:
                             lo=1200, hi=4_000_000)
     reset_pin: int | None = setting(18, "BCM GPIO wired to the BNO055's nRESET; none = no reset line",
                                     lo=0, hi=27, none="none")
-    rate_hz: float = setting(100.0, "IMU sample rate in Hz (the BNO055 fuses at 100 Hz)", lo=1.0, hi=100.0)
+    rate_hz: float = setting(100.0, "IMU sample rate in Hz: the driver reads the BNO055 this often (live, "
+                             "sim-uart), the simulator samples at it (sim); the chip fuses at 100 Hz",
+                             lo=1.0, hi=100.0)
 
 
 @dataclass(frozen=True)
@@ -141,8 +143,8 @@ class CameraConfig:
     fps: float = setting(30.0, "frame rate in frames/s", lo=0.5, hi=120.0)
     flip: str = setting("none", "image flip of the mount (the thesis's housing is upside down: both)",
                         choices=("none", "vertical", "horizontal", "both"))
-    exposure: int | None = setting(None, "exposure time in microseconds, or auto", lo=1, hi=10_000_000,
-                                   none="auto")
+    exposure: float | None = setting(None, "fixed exposure time in seconds (e.g. 0.004), or auto "
+                                     "(the camera's automatic exposure)", lo=1e-6, hi=10.0, none="auto")
 
 
 @dataclass(frozen=True)
@@ -339,7 +341,7 @@ class Config:
         return {"seed": self.source.seed, "imu_port": self.imu.port, "imu_baudrate": self.imu.baudrate,
                 "reset_pin": self.imu.reset_pin, "camera_device": self.camera.device,
                 "width": self.camera.width, "height": self.camera.height, "fps": self.camera.fps,
-                "flip": self.camera.flip}
+                "flip": self.camera.flip, "exposure_s": self.camera.exposure, "imu_hz": self.imu.rate_hz}
 
 
 # -- field specs ---------------------------------------------------------------------------------

@@ -43,19 +43,26 @@ def open_rig(
     height: int = 480,
     fps: float = 30.0,
     flip: str = "none",
+    exposure_s: float | None = None,
+    imu_hz: float = 100.0,
 ) -> Rig:
-    """Build the rig named by ``spec`` (see module docstring)."""
+    """Build the rig named by ``spec`` (see module docstring).
+
+    ``imu_hz`` is the IMU sample rate of the simulated rig, and the read rate of the driver on a
+    BNO055 (live, sim-uart); ``exposure_s`` a fixed camera exposure time in seconds (None:
+    automatic), for the live camera. A replay keeps the rates it was recorded at.
+    """
     kind, arg = parse_source(spec)
     if kind == "sim":
         from drivers.sim.rig import SimRig
 
         return SimRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
-                      calibration=calibration)
+                      calibration=calibration, imu_hz=imu_hz)
     if kind == "sim-uart":
         from drivers.sim_uart import SimUartRig
 
         return SimUartRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
-                          calibration=calibration)
+                          calibration=calibration, imu_hz=imu_hz)
     if kind == "replay":
         from drivers.recording.replay import ReplayRig
 
@@ -68,6 +75,7 @@ def open_rig(
     cal = calibration or Calibration()
     if tagmap is None:
         raise SourceError("live source needs a tag map (tags.map path in the configuration)")
-    camera = open_camera(camera_device, width=width, height=height, fps=fps, flip=flip)
-    imu = LiveImuSource(imu_port, baudrate=imu_baudrate, reset_pin=reset_pin, calibration=cal.imu)
+    camera = open_camera(camera_device, width=width, height=height, fps=fps, flip=flip, exposure=exposure_s)
+    imu = LiveImuSource(imu_port, baudrate=imu_baudrate, reset_pin=reset_pin, calibration=cal.imu,
+                        rate_hz=imu_hz)
     return LiveRig(imu, camera, cal, tagmap)

@@ -88,7 +88,7 @@ class SimUartRig:
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
-                 isolated: bool | None = None):
+                 isolated: bool | None = None, imu_hz: float = reg.FUSION_RATE_HZ):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -132,7 +132,7 @@ class SimUartRig:
             log.warning("sim-uart: no event from the simulated rig in 2 s; using the monotonic clock")
         if isolated:
             self.emulator.set_motion_attr("offset_ns", int(self._offset_ns or 0))
-        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal)
+        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, rate_hz=imu_hz)
         self._imu_thread = threading.Thread(target=self._pump_imu, name="sim-uart-imu", daemon=True)
         self._imu_thread.start()
 

@@ -191,6 +191,17 @@ def test_source_overrides_and_spec(tmp_path):
     assert opts["imu_port"] == "/dev/serial0" and opts["reset_pin"] == 18 and opts["flip"] == "none"
 
 
+def test_exposure_is_seconds_and_reaches_the_rig_with_the_imu_rate(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[camera]\nexposure = 0.004\n[imu]\nrate_hz = 50\n")
+    opts = load_config(f, env=BASE_ENV).rig_options()
+    assert opts["exposure_s"] == 0.004 and opts["imu_hz"] == 50.0
+    f.write_text("[camera]\nexposure = 4000\n")  # the old microseconds: out of range, said so
+    with pytest.raises(ConfigError) as exc:
+        load_config(f, env=BASE_ENV)
+    assert exc.value.key == "camera.exposure"
+
+
 def test_every_setting_is_documented_with_its_default():
     cfg = load_config(env=BASE_ENV)
     rows = cfg.describe()
