@@ -12,10 +12,11 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from flask import Flask, jsonify, redirect, send_from_directory
+from flask.json.provider import DefaultJSONProvider
 from werkzeug.exceptions import HTTPException
 
 from app.auth import load_or_create_token
-from app.streams import StreamHub
+from app.streams import StreamHub, json_safe
 from app.telemetry import Telemetry
 
 log = logging.getLogger(__name__)
@@ -23,6 +24,15 @@ log = logging.getLogger(__name__)
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 # Flask's own limits, not settings of the instrument.
 MAX_UPLOAD_BYTES = 2 * 1024 * 1024  # uploads (calibration.json, tagmap.json) are small
+
+
+class SeaposeJSONProvider(DefaultJSONProvider):
+    """Flask's JSON with NaN and infinities as null (a filter not yet initialised reports NaN;
+    browsers refuse NaN), so no blueprint has to clean its answer."""
+
+    def dumps(self, obj, **kwargs) -> str:
+        kwargs.setdefault("allow_nan", False)
+        return super().dumps(json_safe(obj), **kwargs)
 
 
 def flask_settings(cfg) -> dict:
@@ -43,10 +53,11 @@ def flask_settings(cfg) -> dict:
         "MAX_CONTENT_LENGTH": MAX_UPLOAD_BYTES,
     }
 
-# Blueprints of this package, then optional ones other parts provide (registered when importable).
+# Every API area's blueprint. All are part of the app: one that fails to import is a bug and stops
+# create_app with its traceback, rather than silently leaving its endpoints out.
 _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream", "app.api.camera",
-               "app.api.calibration", "app.api.wizard_imu", "app.api.docs")
-_OPTIONAL_BLUEPRINTS = ("app.api.recordings", "app.api.wizard_camera")
+               "app.api.calibration", "app.api.wizard_imu", "app.api.docs", "app.api.recordings",
+               "app.api.wizard_camera")
 
 
 def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> Flask:
@@ -72,6 +83,7 @@ def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> F
 
         cfg = load_config()
     app = Flask(__name__, static_folder=None)
+    app.json = SeaposeJSONProvider(app)
     app.config.from_mapping(flask_settings(cfg))
     if overrides:
         app.config.from_mapping(overrides)
@@ -89,13 +101,6 @@ def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> F
 
     for modname in _BLUEPRINTS:
         app.register_blueprint(importlib.import_module(modname).bp)
-    for modname in _OPTIONAL_BLUEPRINTS:
-        try:
-            mod = importlib.import_module(modname)
-        except ImportError as exc:
-            log.info("optional API %s not available (%s)", modname, exc)
-            continue
-        app.register_blueprint(mod.bp)
     _register_errors(app)
     _register_pages(app)
     return app

@@ -152,14 +152,15 @@ def mjpeg_response(render: Callable[[], bytes | None], wait_frame: Callable, *, 
     return resp
 
 
-def _clean(obj):
-    """JSON-safe copy: NaN/inf become null (browsers' JSON.parse refuses NaN)."""
+def json_safe(obj):
+    """JSON-safe copy: NaN/inf become null (browsers' JSON.parse refuses NaN). Every JSON answer
+    goes through it (``app.server.SeaposeJSONProvider``), and every SSE message."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
     return obj
 
 
@@ -168,7 +169,7 @@ def sse_message(event: str, data: dict, event_id: int | None = None) -> bytes:
     head = f"event: {event}\n"
     if event_id is not None:
         head += f"id: {event_id}\n"
-    body = json.dumps(_clean(data), separators=(",", ":"), allow_nan=False)
+    body = json.dumps(json_safe(data), separators=(",", ":"), allow_nan=False)
     return (head + f"data: {body}\n\n").encode()
 
 

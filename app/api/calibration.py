@@ -11,7 +11,6 @@ from flask import Blueprint, Response, abort, current_app, jsonify
 
 from app.api import get_runtime, json_document, json_object
 from app.auth import require_token
-from app.streams import _clean
 from calibration_store.schema import Calibration, SchemaError, Tag, TagMap, _pose
 
 log = logging.getLogger(__name__)
@@ -53,7 +52,7 @@ def _save(fn, what: str):
 
 @bp.get("/calibration")
 def get_calibration():
-    return jsonify(_clean(calibration_view(get_runtime())))
+    return jsonify(calibration_view(get_runtime()))
 
 
 @bp.get("/calibration/download")
@@ -77,7 +76,7 @@ def put_calibration():
     path = _save(lambda: rt.apply_calibration(cal, save=True), "calibration.json")
     body = calibration_view(rt)
     body["saved_to"] = None if path is None else str(path)
-    return jsonify(_clean(body))
+    return jsonify(body)
 
 
 @bp.get("/calibration/history")
@@ -103,7 +102,7 @@ def restore_calibration(entry_id: str):
         rt.apply_calibration(res.calibration, save=False)
 
     _save(do, "calibration.json")
-    return jsonify(_clean(calibration_view(rt)))
+    return jsonify(calibration_view(rt))
 
 
 # -- tag map --------------------------------------------------------------------------------------
@@ -127,7 +126,7 @@ def tagmap_view(rt) -> dict:
 
 @bp.get("/tagmap")
 def get_tagmap():
-    return jsonify(_clean(tagmap_view(get_runtime())))
+    return jsonify(tagmap_view(get_runtime()))
 
 
 @bp.put("/tagmap")
@@ -135,7 +134,7 @@ def get_tagmap():
 def put_tagmap():
     rt = get_runtime()
     tm = TagMap.from_dict(json_document())
-    return jsonify(_clean(_apply_tagmap(rt, tm)))
+    return jsonify(_apply_tagmap(rt, tm))
 
 
 def _tag_from(body: dict, tag_id: int, base: Tag | None) -> Tag:
@@ -173,7 +172,7 @@ def add_tag():
         abort(409, description=f"tag {tid} is already in the map; PATCH /api/v1/tagmap/tags/{tid} to edit it")
     tag = _tag_from(body, tid, None)
     tm = replace(rt.tagmap, tags=tuple(sorted(rt.tagmap.tags + (tag,), key=lambda t: t.id)))
-    return jsonify(_clean(_apply_tagmap(rt, tm))), 201
+    return jsonify(_apply_tagmap(rt, tm)), 201
 
 
 @bp.patch("/tagmap/tags/<int:tag_id>")
@@ -186,7 +185,7 @@ def edit_tag(tag_id: int):
         abort(404, description=f"no tag {tag_id} in the map")
     tag = _tag_from(json_object(), tag_id, tags[tag_id])
     tm = replace(rt.tagmap, tags=tuple(tag if t.id == tag_id else t for t in rt.tagmap.tags))
-    return jsonify(_clean(_apply_tagmap(rt, tm)))
+    return jsonify(_apply_tagmap(rt, tm))
 
 
 @bp.delete("/tagmap/tags/<int:tag_id>")
@@ -197,7 +196,7 @@ def delete_tag(tag_id: int):
     if tag_id not in rt.tagmap.by_id():
         abort(404, description=f"no tag {tag_id} in the map")
     tm = replace(rt.tagmap, tags=tuple(t for t in rt.tagmap.tags if t.id != tag_id))
-    return jsonify(_clean(_apply_tagmap(rt, tm)))
+    return jsonify(_apply_tagmap(rt, tm))
 
 
 @bp.get("/tagmap/history")
@@ -222,4 +221,4 @@ def restore_tagmap(entry_id: str):
         rt.apply_tagmap(res.tagmap)
 
     _save(do, "tagmap.json")
-    return jsonify(_clean(tagmap_view(rt)))
+    return jsonify(tagmap_view(rt))

@@ -7,7 +7,6 @@ import logging
 from flask import Blueprint, jsonify
 
 from app.api import get_runtime
-from app.streams import _clean
 
 log = logging.getLogger(__name__)
 
@@ -17,4 +16,4 @@ bp = Blueprint("imu", __name__, url_prefix="/api/v1")
 @bp.get("/imu")
 def get_imu():
     rec = get_runtime().snapshot().get("imu")
-    return jsonify(_clean({"sample": rec}))
+    return jsonify({"sample": rec})

@@ -7,7 +7,6 @@ import logging
 from flask import Blueprint, jsonify
 
 from app.api import get_runtime
-from app.streams import _clean
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +28,10 @@ def pose_payload(rt) -> dict:
 
 @bp.get("/pose")
 def get_pose():
-    return jsonify(_clean(pose_payload(get_runtime())))
+    return jsonify(pose_payload(get_runtime()))
 
 
 @bp.get("/detections")
 def get_detections():
     snap = get_runtime().snapshot()
-    return jsonify(_clean({"camera_frame": snap.get("frame"), "detections": snap.get("detections") or []}))
+    return jsonify({"camera_frame": snap.get("frame"), "detections": snap.get("detections") or []})

@@ -7,7 +7,6 @@ import logging
 from flask import Blueprint, current_app, jsonify, request
 
 from app.auth import auth_enabled, require_token
-from app.streams import _clean
 
 log = logging.getLogger(__name__)
 
@@ -87,12 +86,12 @@ def get_status():
     if not auth_enabled():
         warnings.append("authentication is off (--no-auth): anyone on the network can change settings")
     body["warnings"] = warnings
-    return jsonify(_clean(body))
+    return jsonify(body)
 
 
 @bp.get("/telemetry")
 def get_telemetry():
-    return jsonify(_clean(current_app.extensions["seapose.telemetry"].sample()))
+    return jsonify(current_app.extensions["seapose.telemetry"].sample())
 
 
 @bp.get("/info")

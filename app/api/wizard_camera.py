@@ -18,7 +18,7 @@ from flask import Blueprint, abort, current_app, jsonify, request
 
 from app.api import get_runtime, query_number
 from app.openapi import operation
-from app.streams import _clean, jpeg_response, mjpeg_response
+from app.streams import jpeg_response, mjpeg_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
 from core.board import BoardSpec
@@ -71,7 +71,7 @@ def _act(fn, *args, **kwargs):
 
 
 def _state(d: dict):
-    return jsonify(_clean(d))
+    return jsonify(d)
 
 
 @bp.get("")

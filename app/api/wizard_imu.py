@@ -8,7 +8,6 @@ from flask import Blueprint, abort, current_app, jsonify
 
 from app.api import get_runtime
 from app.auth import require_token
-from app.streams import _clean
 from app.wizards.imu import ImuWizard, WizardError, WizardPoller
 
 log = logging.getLogger(__name__)
@@ -49,7 +48,7 @@ def _act(fn):
 @require_token
 def wizard_state():
     wiz, _ = _wizard()
-    return jsonify(_clean(wiz.state()))
+    return jsonify(wiz.state())
 
 
 @bp.post("/start")
@@ -58,7 +57,7 @@ def wizard_start():
     """Start over: clear the faces, history and straighten reference."""
     wiz, _ = _wizard()
     wiz.reset()
-    return jsonify(_clean(wiz.state()))
+    return jsonify(wiz.state())
 
 
 @bp.post("/straighten")
@@ -73,11 +72,11 @@ def wizard_straighten():
 @require_token
 def wizard_save():
     wiz, _ = _wizard()
-    return jsonify(_clean(_act(wiz.save)))
+    return jsonify(_act(wiz.save))
 
 
 @bp.post("/load")
 @require_token
 def wizard_load():
     wiz, _ = _wizard()
-    return jsonify(_clean(_act(wiz.load)))
+    return jsonify(_act(wiz.load))

@@ -115,3 +115,14 @@ def test_telemetry_sample_and_warnings(tmp_path):
     w = warnings_for({"temperature_c": 85.0, "disk_free_bytes": 10_000_000, "mem_percent": 95,
                       "cpu_percent": 10})
     assert len(w) == 3 and any("disk low" in x for x in w)
+
+
+def test_json_answers_have_no_nan_and_every_api_is_registered(tmp_path):
+    import json
+
+    from app.server import create_app
+
+    app = create_app(overrides={"AUTH": False, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path)})
+    text = app.json.dumps({"a": float("nan"), "b": [float("inf"), 1.5], "c": {"d": -float("inf")}})
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
+    assert {"recordings", "wizard_camera", "wizard_imu", "docs"} <= set(app.blueprints)
