@@ -12,6 +12,8 @@ from pathlib import Path
 
 from flask import current_app, jsonify, request
 
+from core.files import atomic_write_bytes
+
 log = logging.getLogger(__name__)
 
 TOKEN_FILE = "api_token"
@@ -39,17 +41,10 @@ def load_or_create_token(config_dir: str | os.PathLike, filename: str = TOKEN_FI
                 path.chmod(0o600)
             return token, False
         log.warning("%s holds no usable token; making a new one", path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(24)
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        os.write(fd, (token + "\n").encode())
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.chmod(tmp, 0o600)
-    os.replace(tmp, path)
+    if path.exists():
+        path.chmod(0o600)  # the new token must not inherit a readable file's mode
+    atomic_write_bytes(path, (token + "\n").encode(), mode=0o600)
     return token, True
 
 

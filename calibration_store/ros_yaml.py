@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import FLIPS, CameraCalibration, SchemaError
-from calibration_store.store import atomic_write_bytes
+from core.files import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 

@@ -21,13 +21,11 @@ The default directory is ``$SEAPOSE_CONFIG_DIR``, else
 
 from __future__ import annotations
 
-import errno
 import fcntl
 import json
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -45,6 +43,7 @@ from calibration_store.schema import (
     SchemaError,
     TagMap,
 )
+from core.files import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -89,64 +88,6 @@ def default_config_dir(env: Mapping[str, str] | None = None) -> Path:
     home = env.get("HOME")
     base = Path(home) if home else Path.home()
     return base / ".config" / "seapose"
-
-
-def fsync_dir(directory: Path) -> None:
-    """``fsync`` a directory so a rename inside it survives power loss."""
-    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    except OSError as exc:  # some filesystems (e.g. certain FUSE mounts) refuse fsync on a directory
-        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
-            raise
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, data: bytes, mode: int = 0o644) -> Path:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never a torn one.
-
-    A temp file in the same directory is written, flushed and ``fsync``-ed,
-    renamed over ``path`` (``os.replace`` is atomic on POSIX), and the
-    directory is ``fsync``-ed so the rename itself is durable.
-
-    Parameters
-    ----------
-    path : Path
-        Destination; its directory is created if missing.
-    data : bytes
-        The whole new content.
-    mode : int
-        Permission bits of the new file (the existing file's are kept if it exists).
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    path = Path(path)
-    directory = path.parent
-    directory.mkdir(parents=True, exist_ok=True)
-    try:
-        mode = path.stat().st_mode & 0o7777
-    except FileNotFoundError:
-        pass
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            os.fchmod(f.fileno(), mode)
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
-    fsync_dir(directory)
-    return path
 
 
 @dataclass(frozen=True)
@@ -699,6 +640,6 @@ def load_tagmap(path: Path | None = None) -> LoadResult[TagMap]:
 __all__ = [
     "CALIBRATION_FILE", "CALIBRATION_SCHEMA", "TAGMAP_FILE", "TAGMAP_SCHEMA", "CalibrationStore",
     "HistoryEntry", "JsonDocumentStore", "LoadResult", "StoreError", "TagMapStore", "UnknownEntryError",
-    "atomic_write_bytes", "default_config_dir", "load_calibration", "load_tagmap", "summarize_calibration",
+    "default_config_dir", "load_calibration", "load_tagmap", "summarize_calibration",
     "summarize_tagmap",
 ]

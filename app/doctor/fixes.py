@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import logging
-import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 from app.doctor.context import DoctorContext
 from app.doctor.result import CheckResult, FileEdit
+from core.files import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -104,23 +103,8 @@ def apply_edit(text: str, edit: FileEdit) -> str:
 
 
 def _write_atomic(path: Path, data: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        try:
-            shutil.copymode(path, tmp)
-        except OSError:
-            pass  # FAT (the boot partition) has no modes
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    """The edited text over ``path`` through the one atomic writer (file and folder fsync-ed)."""
+    atomic_write_bytes(path, data.encode("utf-8"))
 
 
 def apply_edits(ctx: DoctorContext, edits: list[FileEdit], now: datetime | None = None) -> list[Applied]:
