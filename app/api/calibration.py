@@ -11,6 +11,7 @@ from flask import Blueprint, Response, abort, current_app, jsonify
 
 from app.api import get_runtime, json_document, json_object
 from app.auth import require_token
+from app.openapi import _TAG_BODY, _TAG_ID, DOC_BODY, ENTRY_ID, operation
 from calibration_store.schema import Calibration, SchemaError, Tag, TagMap, _pose
 
 log = logging.getLogger(__name__)
@@ -222,3 +223,41 @@ def restore_tagmap(entry_id: str):
 
     _save(do, "tagmap.json")
     return jsonify(tagmap_view(rt))
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/calibration": {
+        "get": operation("calibration.json in force, and whether the file on disk was refused",
+                   tag="calibration", op_id="getCalibration", codes=(503,)),
+        "put": operation("Upload calibration.json (seapose.calibration/1 or Adafruit's 22 offsets): "
+                   "validated, saved atomically with history, put in force",
+                   tag="calibration", op_id="putCalibration", auth=True, body=DOC_BODY,
+                   codes=(400, 409, 413, 415, 503))},
+    "/api/v1/calibration/download": {"get": operation(
+        "calibration.json in force, as a download", tag="calibration", op_id="downloadCalibration",
+        codes=(503,))},
+    "/api/v1/calibration/history": {"get": operation(
+        "Previous calibration.json versions, newest first", tag="calibration",
+        op_id="getCalibrationHistory", codes=(503,))},
+    "/api/v1/calibration/history/{entry_id}/restore": {"post": operation(
+        "Put a previous calibration.json back in force", tag="calibration", op_id="restoreCalibration",
+        auth=True, params=[ENTRY_ID], codes=(404, 409, 503))},
+    "/api/v1/tagmap": {
+        "get": operation("Tag map in force", tag="tagmap", op_id="getTagmap", codes=(503,)),
+        "put": operation("Upload tagmap.json (validated, saved with history)", tag="tagmap",
+                         op_id="putTagmap", auth=True, body=DOC_BODY, codes=(400, 409, 413, 415, 503))},
+    "/api/v1/tagmap/tags": {"post": operation(
+        "Add a tag", tag="tagmap", op_id="addTag", auth=True, body=_TAG_BODY,
+        codes=(400, 409, 415, 503))},
+    "/api/v1/tagmap/tags/{tag_id}": {
+        "patch": operation("Edit a tag's size and/or pose", tag="tagmap", op_id="editTag", auth=True,
+                     params=[_TAG_ID], body=_TAG_BODY, codes=(400, 404, 415, 503)),
+        "delete": operation("Remove a tag", tag="tagmap", op_id="deleteTag", auth=True, params=[_TAG_ID],
+                      codes=(400, 404, 503))},
+    "/api/v1/tagmap/history": {"get": operation("Previous tag maps, newest first", tag="tagmap",
+                                          op_id="getTagmapHistory")},
+    "/api/v1/tagmap/history/{entry_id}/restore": {"post": operation(
+        "Put a previous tag map back in force", tag="tagmap", op_id="restoreTagmap", auth=True,
+        params=[ENTRY_ID], codes=(404, 409, 503))},
+}

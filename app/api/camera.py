@@ -8,6 +8,7 @@ import threading
 from flask import Blueprint, abort, current_app
 
 from app.api import get_runtime, query_flag, query_number
+from app.openapi import MAX_S, OVERLAY, QUALITY, operation, query_param
 from app.overlay import draw_overlay, encode_jpeg, pose_text
 from app.streams import jpeg_response, mjpeg_response
 
@@ -74,3 +75,18 @@ def camera_mjpg():
         return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality)
 
     return mjpeg_response(render, rt.wait_frame, fps=fps, max_s=max_s)
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/camera.mjpg": {"get": operation(
+        "MJPEG video with overlays (multipart/x-mixed-replace)", tag="camera", op_id="getCameraMjpeg",
+        ok={"description": "MJPEG stream",
+            "content": {"multipart/x-mixed-replace": {"schema": {"type": "string"}}}},
+        params=[query_param("fps", {"type": "number", "minimum": 0.5, "maximum": 30}, "most frames a second"),
+                OVERLAY, QUALITY, MAX_S], codes=(400, 503))},
+    "/api/v1/camera.jpg": {"get": operation(
+        "The latest frame as one JPEG", tag="camera", op_id="getCameraJpeg",
+        ok={"description": "JPEG", "content": {"image/jpeg": {"schema": {"type": "string"}}}},
+        params=[OVERLAY, QUALITY], codes=(400, 503))},
+}

@@ -7,6 +7,7 @@ import logging
 from flask import Blueprint, jsonify
 
 from app.api import get_runtime
+from app.openapi import operation
 
 log = logging.getLogger(__name__)
 
@@ -17,3 +18,10 @@ bp = Blueprint("imu", __name__, url_prefix="/api/v1")
 def get_imu():
     rec = get_runtime().snapshot().get("imu")
     return jsonify({"sample": rec})
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/imu": {"get": operation("Latest BNO055 sample (the /imu record of DESIGN.md)", tag="imu",
+                               op_id="getImu", codes=(503,))},
+}

@@ -7,6 +7,7 @@ import logging
 from flask import Blueprint, jsonify
 
 from app.api import get_runtime
+from app.openapi import POSE, json_response, operation
 
 log = logging.getLogger(__name__)
 
@@ -35,3 +36,16 @@ def get_pose():
 def get_detections():
     snap = get_runtime().snapshot()
     return jsonify({"camera_frame": snap.get("frame"), "detections": snap.get("detections") or []})
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/pose": {"get": operation(
+        "Latest camera pose T_world_cam: fused (EKF), tag-only, and ground truth when simulated",
+        tag="pose", op_id="getPose", ok=json_response("pose", {"type": "object", "properties": {
+            "fused": POSE, "tag": POSE, "truth": POSE,
+            "truth_error": {"type": ["object", "null"]}}}), codes=(503,))},
+    "/api/v1/detections": {"get": operation(
+        "Tag detections of the latest frame (corners TL,TR,BR,BL, px)", tag="pose", op_id="getDetections",
+        codes=(503,))},
+}

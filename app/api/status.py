@@ -7,6 +7,7 @@ import logging
 from flask import Blueprint, current_app, jsonify, request
 
 from app.auth import auth_enabled, require_token
+from app.openapi import operation
 
 log = logging.getLogger(__name__)
 
@@ -115,3 +116,17 @@ def get_info():
 def auth_check():
     """200 when the bearer token is right (the dashboard checks the token it was given)."""
     return jsonify({"ok": True, "auth": auth_enabled()})
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/status": {"get": operation(
+        "Health: per component state/rate/errors, filter, telemetry, streams, warnings",
+        tag="status", op_id="getStatus")},
+    "/api/v1/telemetry": {"get": operation("CPU, memory, temperature and disk of the host", tag="status",
+                                     op_id="getTelemetry")},
+    "/api/v1/info": {"get": operation("Server set-up for clients: auth mode, 3D view port, features",
+                                tag="status", op_id="getInfo")},
+    "/api/v1/auth/check": {"post": operation("Check a bearer token (200 when right)", tag="status",
+                                       op_id="checkAuth", auth=True)},
+}

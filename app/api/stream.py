@@ -7,6 +7,7 @@ import logging
 from flask import Blueprint, Response, abort, current_app, request, stream_with_context
 
 from app.api import get_runtime, query_number
+from app.openapi import MAX_S, operation, query_param
 from app.streams import DEFAULT_RATES_HZ, StreamLimitReached, refused_response, sse_events
 
 log = logging.getLogger(__name__)
@@ -62,3 +63,16 @@ def stream():
     resp.headers["Cache-Control"] = "no-cache"
     resp.headers["X-Accel-Buffering"] = "no"
     return resp
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/stream": {"get": operation(
+        "Server-sent events: pose (<=10/s), imu (<=10/s), detections (<=5/s), status (1/s)",
+        tag="streams", op_id="getStream",
+        ok={"description": "event stream",
+            "content": {"text/event-stream": {"schema": {"type": "string"}}}},
+        params=[query_param("events", {"type": "string"},
+                            "comma-separated subset of pose,imu,detections,status"),
+                MAX_S], codes=(400, 503))},
+}

@@ -8,6 +8,7 @@ from flask import Blueprint, abort, current_app, jsonify
 
 from app.api import get_runtime
 from app.auth import require_token
+from app.openapi import operation
 from app.wizards.imu import ImuWizard, WizardError, WizardPoller
 
 log = logging.getLogger(__name__)
@@ -80,3 +81,22 @@ def wizard_save():
 def wizard_load():
     wiz, _ = _wizard()
     return jsonify(_act(wiz.load))
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/wizards/imu": {"get": operation(
+        "BNO055 wizard state: steps, levels and history, faces done, attitude, warnings",
+        tag="imu wizard", op_id="getImuWizard", auth=True, codes=(503,))},
+    "/api/v1/wizards/imu/start": {"post": operation("Start the wizard over", tag="imu wizard",
+                                              op_id="startImuWizard", auth=True, codes=(503,))},
+    "/api/v1/wizards/imu/straighten": {"post": operation(
+        "Zero the displayed attitude at the current orientation", tag="imu wizard",
+        op_id="straightenImu", auth=True, codes=(409, 503))},
+    "/api/v1/wizards/imu/save": {"post": operation(
+        "Read the 22 BNO055 offsets and save them into calibration.json", tag="imu wizard",
+        op_id="saveImuCalibration", auth=True, codes=(409, 503))},
+    "/api/v1/wizards/imu/load": {"post": operation(
+        "Write the saved offsets back into the BNO055", tag="imu wizard", op_id="loadImuCalibration",
+        auth=True, codes=(409, 503))},
+}
