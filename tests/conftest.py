@@ -1,7 +1,9 @@
-"""Shared fixtures: paths, free ports, a seeded simulated rig."""
+"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, and the
+Flask tutorial's ``app`` and ``client``."""
 
 from __future__ import annotations
 
+import os
 import socket
 from pathlib import Path
 
@@ -9,6 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
+TEST_TOKEN = "test-token-0123456789abcdef"
 
 
 @pytest.fixture(autouse=True)
@@ -20,12 +23,46 @@ def _isolated_config_dir(tmp_path_factory, monkeypatch):
     yield d
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
-    d = SHARED / "data"
+    """``../shared/data`` from the repo root (or ``$SEAPOSE_SHARED_DATA``, e.g. from a second work
+    tree); missing, the test fails and says what to fetch."""
+    d = Path(os.environ.get("SEAPOSE_SHARED_DATA") or SHARED / "data")
     if not d.is_dir():
-        pytest.skip(f"shared data not found at {d}")
+        pytest.fail(f"the shared reference data is missing: expected {d} (../shared/data from the repo "
+                    "root, holding apriltag-reference/ and opencv-chessboard-9x6/; or set "
+                    "SEAPOSE_SHARED_DATA)", pytrace=False)
     return d
+
+
+@pytest.fixture(scope="session")
+def shared_files(shared_data):
+    """``shared_files(folder, pattern, n)``: the ``n`` sorted files of a reference set, or a failure
+    that names the folder (a partial copy is as wrong as none)."""
+
+    def get(folder: str, pattern: str, n: int) -> list[Path]:
+        files = sorted((shared_data / folder).glob(pattern))
+        if len(files) != n:
+            pytest.fail(f"{shared_data / folder}: expected {n} files {pattern}, found {len(files)}",
+                        pytrace=False)
+        return files
+
+    return get
+
+
+@pytest.fixture
+def app(tmp_path):
+    """A fresh web app with no source (data endpoints answer 503), token auth on (``TEST_TOKEN``)."""
+    from app.server import create_app
+
+    return create_app(overrides={"TESTING": True, "AUTH": True, "API_TOKEN": TEST_TOKEN,
+                                 "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
+                                 "RECORDINGS_DIR": str(tmp_path / "recordings")})
+
+
+@pytest.fixture
+def client(app):
+    return app.test_client()
 
 
 def free_port() -> int:

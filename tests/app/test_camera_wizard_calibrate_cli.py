@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
 from app.cli import main
 from calibration_store.store import CalibrationStore
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opencv-chessboard-9x6"
-
 
 @pytest.fixture
-def images() -> list[str]:
-    files = sorted(str(p) for p in DATA.glob("left*.jpg"))
-    if len(files) != 13:
-        pytest.skip(f"reference images not found in {DATA}")
-    return files
+def images(shared_files) -> list[str]:
+    return [str(p) for p in shared_files("opencv-chessboard-9x6", "left*.jpg", 13)]
 
 
 def test_prints_rms_std_devs_and_worst_images_and_writes_both_files(images, tmp_path, capsys):

@@ -117,12 +117,10 @@ def test_telemetry_sample_and_warnings(tmp_path):
     assert len(w) == 3 and any("disk low" in x for x in w)
 
 
-def test_json_answers_have_no_nan_and_every_api_is_registered(tmp_path):
+def test_json_answers_have_no_nan_and_every_api_is_registered(app, client):
     import json
 
-    from app.server import create_app
-
-    app = create_app(overrides={"AUTH": False, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path)})
     text = app.json.dumps({"a": float("nan"), "b": [float("inf"), 1.5], "c": {"d": -float("inf")}})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
     assert {"recordings", "wizard_camera", "wizard_imu", "docs"} <= set(app.blueprints)
+    assert client.get("/api/v1/pose").status_code == 503  # no source: the data endpoints say so

@@ -15,13 +15,8 @@ BOARD = BoardSpec("checkerboard", 9, 6, 1.0)
 
 
 @pytest.fixture(scope="module")
-def reference_views():
-    from pathlib import Path
-
-    d = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opencv-chessboard-9x6"
-    files = sorted(d.glob("left*.jpg"))
-    if len(files) != 13:
-        pytest.skip(f"reference images not found in {d}")
+def reference_views(shared_files):
+    files = shared_files("opencv-chessboard-9x6", "left*.jpg", 13)
     views, names = [], []
     for f in files:
         view = detect_board(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), BOARD)

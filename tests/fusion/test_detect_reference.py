@@ -11,9 +11,6 @@ import pytest
 from app.cli import main
 from fusion.detect import DetectorOptions, TagDetector
 
-REF = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "apriltag-reference"
-pytestmark = pytest.mark.skipif(not REF.is_dir(), reason=f"reference data not found at {REF}")
-
 
 def expected(txt: Path) -> list[tuple[int, np.ndarray]]:
     """Upstream lines are id, then lb, rb, rt, lt in the C library's pixel convention."""
@@ -26,11 +23,16 @@ def expected(txt: Path) -> list[tuple[int, np.ndarray]]:
     return out
 
 
-def test_reference_set_upstream_settings():
+@pytest.fixture(scope="module")
+def jpgs(shared_files) -> list[Path]:
+    return shared_files("apriltag-reference", "*.jpg", 3)
+
+
+def test_reference_set_upstream_settings(jpgs):
     det = TagDetector(DetectorOptions(quad_decimate=1.0, refine_edges=False, min_decision_margin=0.0,
                                           min_border_px=0.0))
     matched = total = 0
-    for jpg in sorted(REF.glob("*.jpg")):
+    for jpg in jpgs:
         exp = expected(jpg.with_suffix(".txt"))
         found = det.detect(cv2.imread(str(jpg), cv2.IMREAD_GRAYSCALE))
         assert abs(len(found) - len(exp)) <= 1, jpg.name
@@ -42,8 +44,8 @@ def test_reference_set_upstream_settings():
     assert matched >= 46
 
 
-def test_detect_cli_json(capsys):
-    images = sorted(str(p) for p in REF.glob("*.jpg"))
+def test_detect_cli_json(jpgs, capsys):
+    images = [str(p) for p in jpgs]
     assert main(["detect", *images, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [r["image"] for r in doc] == images
