@@ -115,7 +115,7 @@ def bench_detect(quick: bool, seed: int) -> dict:
 
 
 def bench_ekf(quick: bool, seed: int) -> dict:
-    from fusion.filter import benchmark
+    from fusion.benchmark import benchmark
 
     return benchmark(n_prop=500 if quick else 2000, n_frames=100 if quick else 300)
 

@@ -161,7 +161,7 @@ def test_pose_update_pulls_toward_measurement():
 
 
 def test_benchmark_reports_microseconds():
-    from fusion.filter import benchmark
+    from fusion.benchmark import benchmark
 
     b = benchmark(n_prop=50, n_frames=10)
     assert set(b) == {"propagate_us", "frame_update_corners_4tags_us", "frame_update_pose_us",
