@@ -15,14 +15,8 @@ from calibration_store.ros_yaml import save_ost_yaml
 from calibration_store.schema import CameraCalibration
 from calibration_store.store import CalibrationStore, StoreError
 from core.board import BoardSpec
-from fusion.camera_calibration import (
-    STD_NAMES,
-    CalibrationError,
-    CalibrationResult,
-    calibrate,
-    detect_board,
-    parse_board_size,
-)
+from fusion.camera_board import detect_board, parse_board_size
+from fusion.camera_solve import STD_NAMES, CalibrationError, CalibrationResult, calibrate
 
 log = logging.getLogger(__name__)
 

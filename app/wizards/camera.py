@@ -25,21 +25,16 @@ import cv2
 import numpy as np
 
 from app.wizards import save_calibration_parts
+from app.wizards.camera_guidance import CoverageGoal, assess, draw_view
 from calibration_store.schema import Calibration, CameraCalibration
 from core.board import BoardSpec
 from core.samples import Frame
-from fusion.camera_calibration import (
+from fusion.camera_board import BoardView, detect_board
+from fusion.camera_solve import CalibrationError, CalibrationResult, calibrate
+from fusion.view_quality import (
     NOVELTY_L1,
-    BoardView,
-    CalibrationError,
-    CalibrationResult,
-    CoverageGoal,
     CoverageMap,
-    assess,
-    calibrate,
     corner_motion,
-    detect_board,
-    draw_view,
     edge_width_px,
     is_novel,
     lean_directions,

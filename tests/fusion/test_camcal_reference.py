@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from core.board import BoardSpec
-from fusion.camera_calibration import CalibrationError, calibrate, detect_board
+from fusion.camera_board import detect_board
+from fusion.camera_solve import CalibrationError, calibrate
 
 # README of shared/data/opencv-chessboard-9x6
 REF = {"rms": 0.196, "fx": 532.8, "fy": 532.9, "cx": 342.5, "cy": 233.9}

@@ -8,20 +8,17 @@ import cv2
 import numpy as np
 import pytest
 
+from app.wizards.camera_guidance import CoverageGoal, assess
 from calibration_store.schema import CameraCalibration
 from core.board import BoardSpec
 from drivers.sim_board import SimBoardCamera, operator_script, pose_looking_at
-from fusion.camera_calibration import (
-    BoardView,
-    CoverageGoal,
+from fusion.camera_board import BoardView, detect_board, parse_board_size
+from fusion.view_quality import (
     CoverageMap,
-    assess,
     corner_motion,
-    detect_board,
     edge_width_px,
     is_novel,
     lean_directions,
-    parse_board_size,
     progress,
     sample_params,
     sharpness,

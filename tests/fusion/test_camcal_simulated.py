@@ -11,7 +11,8 @@ import pytest
 from calibration_store.schema import CameraCalibration
 from core.board import BoardSpec
 from drivers.sim_board import SimBoardCamera
-from fusion.camera_calibration import calibrate, detect_board
+from fusion.camera_board import detect_board
+from fusion.camera_solve import calibrate
 
 CAM = CameraCalibration()  # thesis K with a wide-angle distortion
 
