@@ -60,10 +60,8 @@ def _context(args: argparse.Namespace) -> tuple[DoctorContext, list]:
         kw["user"] = args.user or sudo_user
     if args.bno055_port:
         kw["bno055_port"] = args.bno055_port
-    try:
-        from app.config import ConfigError, load_config
-    except ImportError:
-        return DoctorContext(**kw), pre
+    from app.config import ConfigError, load_config
+
     try:
         cfg = load_config(args.config, env=env)
     except ConfigError as exc:

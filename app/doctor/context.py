@@ -14,6 +14,7 @@ from functools import cached_property
 from pathlib import Path
 
 from app.doctor.bootconfig import BootConfig, board_from_model, read_boot_config
+from calibration_store.store import default_config_dir
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +73,7 @@ class DoctorContext:
     serial_port: str = "/dev/serial0"
     reset_pin: int | None = 18
     bno055_port: str | None = None
-    config_dir: Path = Path.home() / ".config" / "seapose"
+    config_dir: Path = field(default_factory=default_config_dir)  # the store's (XDG) folder
     calibration_path: Path | None = None
     tagmap_path: Path | None = None
     recordings_dir: Path | None = None
