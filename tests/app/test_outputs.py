@@ -175,3 +175,24 @@ def test_tum_output_writes_the_lines_of_the_headless_run(sim_rig, tmp_path):
 def test_queued_output_refuses_a_queue_of_nothing():
     with pytest.raises(ValueError):
         Collect(max_queue=0)
+
+
+def test_the_3d_view_is_an_output_fed_by_the_runtime(sim_rig, port):
+    from app.compose import open_viz3d
+    from app.config import load_config
+
+    cfg = load_config(overrides={"server.viser_port": port, "outputs.viz3d.rate_hz": 20})
+    rt = build_runtime(cfg, sim_rig(duration_s=3.0, realtime=True))
+    viz = open_viz3d(cfg, rt)
+    assert viz is not None and viz.port == port and viz in rt.outputs
+    rt.start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (len(viz.tracks["fused"]) and len(viz.tracks["tag"])):
+            time.sleep(0.1)
+        h = rt.status()["outputs"]["viz3d"]
+    finally:
+        rt.stop()
+    assert len(viz.tracks["fused"]) >= 1 and len(viz.tracks["tag"]) >= 1  # poses reached the view
+    assert h["state"] == "running" and h["counts"]["updates"] >= 1 and h["errors"] == 0
+    assert viz.health()["state"] == "stopped"  # the runtime closed it
