@@ -457,6 +457,7 @@ class Runtime:
         self._restart_outputs()
 
     def _restart_outputs(self) -> None:
+        self._estimate_cache = None  # it was the old pipeline's
         context = self.output_context()
         for out in self._outputs:
             self._call(out, "start", context)
