@@ -103,6 +103,27 @@ def open_viz3d(cfg, runtime):
     return viz
 
 
+def run_with_outputs(rig, outputs, *, options, **kw):
+    """``fusion.pipeline.run_headless`` over ``rig`` feeding ``outputs`` (started first with the
+    recording's calibration, tag map and the fused estimate on demand, closed last): the
+    headless commands' way to the output protocol (``seapose replay``)."""
+    from app.outputs.base import OutputContext
+    from fusion.pipeline import Pipeline, run_headless
+
+    pipe = Pipeline(rig.calibration, rig.tagmap, options)
+    context = OutputContext(rig.calibration, rig.tagmap, pipe.estimate)
+    for out in outputs:
+        out.start(context)
+    try:
+        return run_headless(rig, options=options, pipeline=pipe, observers=outputs, **kw)
+    finally:
+        for out in outputs:
+            try:
+                out.close()
+            except Exception:  # noqa: BLE001 - one output's failure must not hide the others'
+                log.exception("closing output %s", getattr(out, "name", out))
+
+
 @dataclass
 class Server:
     """What ``build_server`` made: the Flask app, the running runtime, the 3D view (or None)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -30,6 +30,14 @@ from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 log = logging.getLogger(__name__)
+
+
+class Observer(Protocol):
+    """What ``run_headless`` calls on each handled event (``app.outputs.base.Output`` is one)."""
+
+    def on_imu(self, sample: ImuSample) -> None: ...
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None: ...
 
 
 class EventSource(Protocol):
@@ -195,6 +203,8 @@ def run_headless(
     out_tum: str | Path | None = None,
     report_dir: str | Path | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
+    observers: Sequence[Observer] = (),
+    pipeline: Pipeline | None = None,
 ) -> HeadlessResult:
     """Run the pipeline over every event of ``rig`` as fast as possible.
 
@@ -203,9 +213,13 @@ def run_headless(
     the per-frame results. One thread: detection follows the filter's prediction
     (tracking mode), so a frame cannot be searched before the filter has seen the ones
     before it (a replay may decode images ahead on a thread of its own).
+
+    ``observers`` (``app.outputs`` objects) get ``on_imu(sample)`` and ``on_frame(frame, result)``
+    after the pipeline handled each event; ``pipeline`` is the one to run (default: a new one
+    from ``options``), so a caller can hand its ``estimate`` to them.
     """
     options = options or PipelineOptions(dead_reckoning=True)
-    pipe = Pipeline(rig.calibration, rig.tagmap, options)
+    pipe = pipeline or Pipeline(rig.calibration, rig.tagmap, options)
     frames: list[FrameResult] = []
     t_first = t_last = None
     wall0 = time.perf_counter()
@@ -217,8 +231,12 @@ def run_headless(
             frames.append(r)
             if on_frame is not None:
                 on_frame(r)
+            for obs in observers:
+                obs.on_frame(event, r)
         else:
             pipe.process_imu(event)
+            for obs in observers:
+                obs.on_imu(event)
     wall = time.perf_counter() - wall0
     span = 0.0 if t_first is None else (t_last - t_first) / 1e9
     summary: dict = {

@@ -97,7 +97,13 @@ def run(args) -> int:
     recorder = RecorderOutput(rec, ground_truth=getattr(rig, "ground_truth", None))
     outputs = [recorder]
     if args.out_tum:
-        outputs.append(TumOutput(args.out_tum, blocking=kind == "sim"))
+        try:
+            outputs.append(TumOutput(args.out_tum, blocking=kind == "sim"))
+        except OSError as exc:
+            rec.close()
+            rig.close()
+            print(f"seapose record: cannot write {args.out_tum}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     context = OutputContext(calibration, tagmap, pipe.estimate)
     for out in outputs:
         out.start(context)

@@ -24,11 +24,11 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from app.compose import pipeline_options
+    from app.compose import pipeline_options, run_with_outputs
     from app.config import ConfigError, load_config
+    from app.outputs.tum import TumOutput
     from drivers.recording.format import RecordingError
     from drivers.recording.replay import ReplayRig
-    from fusion.pipeline import run_headless
 
     try:
         options = pipeline_options(load_config(args.config), dead_reckoning=True)
@@ -44,7 +44,15 @@ def run(args) -> int:
         print(f"seapose replay: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
-        result = run_headless(rig, options=options, out_tum=args.out_tum, report_dir=args.report)
+        # the outputs of a headless run: the TUM file (blocking: a replay loses no line)
+        outputs = [TumOutput(args.out_tum, blocking=True)] if args.out_tum else []
+    except OSError as exc:
+        rig.close()
+        rig.recording.close()
+        print(f"seapose replay: cannot write {args.out_tum}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    try:
+        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report)
     finally:
         rig.close()
         rig.recording.close()

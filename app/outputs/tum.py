@@ -14,21 +14,19 @@ log = logging.getLogger(__name__)
 
 
 class TumOutput(QueuedOutput):
-    """Writes ``path``; ``blocking`` (offline runs) loses no line, else a full queue drops lines."""
+    """Writes ``path`` (opened here, so a path that cannot be written is an ``OSError`` for the caller,
+    before any event); ``blocking`` (offline runs) loses no line, else a full queue drops lines."""
 
     name = "tum"
 
     def __init__(self, path: str | Path, *, blocking: bool = False, max_queue: int = 256):
         super().__init__(max_queue=max_queue, blocking=blocking)
         self.path = Path(path)
-        self._fh = None
+        self._fh = open(self.path, "w", encoding="ascii")  # noqa: SIM115 - closed in closed()
         self.lines = 0
 
     def on_imu(self, sample) -> None:
         """TUM lines are per frame: IMU samples are not queued."""
-
-    def opened(self) -> None:
-        self._fh = open(self.path, "w", encoding="ascii")  # noqa: SIM115 - closed in closed()
 
     def handle(self, kind: str, event, result: FrameResult | None) -> None:
         if result is not None and result.fused_T_world_cam is not None:

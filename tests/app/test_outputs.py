@@ -196,3 +196,27 @@ def test_the_3d_view_is_an_output_fed_by_the_runtime(sim_rig, port):
     assert len(viz.tracks["fused"]) >= 1 and len(viz.tracks["tag"]) >= 1  # poses reached the view
     assert h["state"] == "running" and h["counts"]["updates"] >= 1 and h["errors"] == 0
     assert viz.health()["state"] == "stopped"  # the runtime closed it
+
+
+def test_replay_and_record_refuse_an_unwritable_tum_path_before_running(tmp_path, capsys):
+    from app.cli import main
+
+    bad = str(tmp_path / "no" / "such" / "dir" / "out.tum")
+    out = tmp_path / "r.mcap"
+    assert main(["record", "--source", "sim", "--duration", "0.5", "--out", str(out), "--out-tum", bad]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert main(["record", "--source", "sim", "--duration", "0.5", "--out", str(out), "--force"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(out), "--out-tum", bad]) == 2
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_run_with_outputs_feeds_and_closes_them(sim_rig):
+    from app.compose import pipeline_options, run_with_outputs
+
+    probe = Probe()
+    probe.frames = -10**6  # never reaches the raising frame
+    result = run_with_outputs(sim_rig(duration_s=0.5), [probe], options=pipeline_options(Config()))
+    assert probe.calls[0] == "start" and probe.calls[-1] == "close"
+    assert probe.calls.count("frame") == result.summary["frames"] == 15
+    assert probe.calls.count("imu") == result.summary["imu_samples"] == 50
