@@ -31,7 +31,6 @@ class SeaposeJSONProvider(DefaultJSONProvider):
     browsers refuse NaN), so no blueprint has to clean its answer."""
 
     def dumps(self, obj, **kwargs) -> str:
-        kwargs.setdefault("allow_nan", False)
         return super().dumps(json_safe(obj), **kwargs)
 
 
