@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from app.auth import load_or_create_token, token_matches
+from app.outputs.viz3d import ThinnedTrack
 from app.overlay import draw_overlay, encode_jpeg, pose_text
 from app.runtime import Broadcaster
 from app.streams import StreamHub, StreamLimitReached, sse_events, sse_message
 from app.telemetry import Telemetry, warnings_for
-from app.viz3d import ThinnedTrack, pose_of
 
 
 def test_token_made_once_mode_0600_and_reused(tmp_path):
@@ -109,17 +109,18 @@ def test_thinned_track_stays_bounded():
     assert not tr.add(pts[-1] + 0.001)
 
 
-def test_pose_of_flat_and_nested():
-    flat = {"position": [1, 2, 3], "orientation_wxyz": [2, 0, 0, 0]}
-    p, q = pose_of(flat)
-    assert list(p) == [1, 2, 3] and list(q) == [1, 0, 0, 0]
-    assert pose_of({"T_world_cam": flat})[0][2] == 3
-    assert pose_of(None) is None and pose_of({"position": [1, 2]}) is None
-
-
 def test_telemetry_sample_and_warnings(tmp_path):
     t = Telemetry(tmp_path).sample()
     assert 0 <= t["cpu_percent"] <= 100 and t["mem_total_bytes"] > 0 and t["disk_free_bytes"] > 0
     w = warnings_for({"temperature_c": 85.0, "disk_free_bytes": 10_000_000, "mem_percent": 95,
                       "cpu_percent": 10})
     assert len(w) == 3 and any("disk low" in x for x in w)
+
+
+def test_json_answers_have_no_nan_and_every_api_is_registered(app, client):
+    import json
+
+    text = app.json.dumps({"a": float("nan"), "b": [float("inf"), 1.5], "c": {"d": -float("inf")}})
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
+    assert {"recordings", "wizard_camera", "wizard_imu", "docs"} <= set(app.blueprints)
+    assert client.get("/api/v1/pose").status_code == 503  # no source: the data endpoints say so

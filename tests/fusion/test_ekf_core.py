@@ -11,8 +11,8 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from calibration_store.schema import CameraCalibration, Extrinsics
+from core.geometry import Pose, exp_so3, log_so3
 from fusion.ekf import chi2_gate, ekf_update
-from fusion.geometry import Pose, exp_so3, log_so3
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate
 from fusion.state import DIM, NominalState, difference, inject
@@ -161,7 +161,7 @@ def test_pose_update_pulls_toward_measurement():
 
 
 def test_benchmark_reports_microseconds():
-    from fusion.filter import benchmark
+    from fusion.benchmark import benchmark
 
     b = benchmark(n_prop=50, n_frames=10)
     assert set(b) == {"propagate_us", "frame_update_corners_4tags_us", "frame_update_pose_us",
