@@ -136,7 +136,8 @@ def corner_sigmas(x: NominalState, T_imu_cam: Pose, obs: CornerObservations, p_c
     return noise.base_px * (1.0 + rng / noise.range_ref_m) / np.sqrt(np.maximum(cosv, noise.cos_min))
 
 
-def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray, noise: CornerNoise) -> np.ndarray:
+def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray,
+                     noise: CornerNoise) -> np.ndarray:
     """Each tag's 8 x 8 pixel noise (T, 8, 8): the corners' own ``sig**2`` on the diagonal plus the
     shared scale term ``sigma_s^2 j j^T`` (module docstring).
 
