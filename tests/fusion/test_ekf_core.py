@@ -116,7 +116,7 @@ def test_propagation_jacobian_matches_finite_differences():
                       np.array([0.05, 0.02, -0.03]))
     a, w, dt = np.array([0.5, -0.3, 9.9]), np.array([0.3, -0.5, 0.8]), 0.01
     tiny = ImuNoise(accel_noise_density=1e-30, gyro_noise_density=1e-30, accel_bias_random_walk=1e-30,
-                    gyro_bias_random_walk=1e-30)
+                    gyro_bias_random_walk=1e-30, gyro_scale_noise=0.0, accel_scale_noise=0.0)
     # P = e_i e_i^T * eps^2 would need F; instead read F out of propagating P = I (noise ~ 0).
     _, F_FFt = propagate(x0, np.eye(DIM), a, w, dt, tiny)
     xn, _ = propagate(x0, np.zeros((DIM, DIM)), a, w, dt, tiny)
@@ -167,3 +167,19 @@ def test_benchmark_reports_microseconds():
     assert set(b) == {"propagate_us", "frame_update_corners_4tags_us", "frame_update_pose_us",
                       "ekf_update_us", "filterpy_update_us"}
     assert all(v > 0 for v in b.values())
+
+
+def test_scale_noise_grows_with_the_rate_and_the_acceleration():
+    """The scale-factor terms add attitude noise in proportion to the rate and velocity noise in
+    proportion to the acceleration beyond gravity; at rest they add nothing."""
+    x0 = NominalState(np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+    base = ImuNoise(gyro_scale_noise=0.0, accel_scale_noise=0.0)
+    scaled = ImuNoise(gyro_scale_noise=0.01, accel_scale_noise=0.01)
+    g = np.array([0.0, 0.0, base.gravity])
+    still = [propagate(x0, np.zeros((DIM, DIM)), g, np.zeros(3), 0.01, n)[1] for n in (base, scaled)]
+    assert np.allclose(still[0], still[1])
+    turn = [propagate(x0, np.zeros((DIM, DIM)), g + [0.5, 0.0, 0.0], np.array([0.0, 0.0, 1.0]), 0.01, n)[1]
+            for n in (base, scaled)]
+    # the same variance on each of the three axes
+    assert np.trace(turn[1][6:9, 6:9] - turn[0][6:9, 6:9]) == pytest.approx(3 * 0.01**2 * 1.0 * 0.01, rel=1e-6)
+    assert np.trace(turn[1][3:6, 3:6] - turn[0][3:6, 3:6]) == pytest.approx(3 * 0.01**2 * 0.25 * 0.01, rel=1e-3)

@@ -45,10 +45,12 @@ def outage_run():
 def test_tracks_through_latency_and_outage(outage_run):
     sc, f, res, _ = outage_run
     rmse, mx, att, nees = _errors(res, 1.0)
-    assert rmse < 0.012 and mx < 0.05 and att < 0.15
+    # (1.2 cm before the filter covered a datasheet BNO055: on this ideal IMU its wider bias walk
+    # learns the biases less tightly)
+    assert rmse < 0.02 and mx < 0.08 and att < 0.15
     assert 0.5 < nees < 6.0
     in_out = _errors(res, mask=lambda t: 7e9 <= t < 11e9)
-    assert in_out[1] < 0.05  # 4 s without tags
+    assert in_out[1] < 0.08  # 4 s without tags
     est = f.estimate()
     assert np.allclose(est.gyro_bias, sc.gyro_bias, atol=5e-4)
     assert np.allclose(est.accel_bias, sc.accel_bias, atol=0.01)

@@ -9,7 +9,7 @@ Deterministic (seeded simulator, one thread): no timing in it.
 import numpy as np
 import pytest
 
-from app.pipeline import PipelineOptions, run_headless
+from fusion.pipeline import PipelineOptions, run_headless
 from drivers.sim.rig import SimRig
 
 
