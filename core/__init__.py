@@ -1,1 +1,6 @@
-"""The kernel: what every package shares (tag families, ...); it imports no package of ours."""
+"""The kernel: geometry, the sample types, units, the error bases and the AprilTag families. It
+imports nothing of seapose's.
+
+drivers, fusion, calibration_store and app all import it; the layering contract in pyproject
+(``[tool.importlinter]``, run by ``make test``) keeps it at the bottom.
+"""

@@ -31,9 +31,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from core.geometry import quat_normalize, quat_to_rotmat
+from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import registers as reg
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import quat_normalize, quat_to_rotmat
 
 log = logging.getLogger(__name__)
 

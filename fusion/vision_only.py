@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from fusion.geometry import Pose, exp_so3, log_so3
+from core.geometry import Pose, exp_so3, log_so3
 
 log = logging.getLogger(__name__)
 

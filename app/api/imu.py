@@ -7,7 +7,7 @@ import logging
 from flask import Blueprint, jsonify
 
 from app.api import get_runtime
-from app.streams import _clean
+from app.openapi import operation
 
 log = logging.getLogger(__name__)
 
@@ -17,4 +17,11 @@ bp = Blueprint("imu", __name__, url_prefix="/api/v1")
 @bp.get("/imu")
 def get_imu():
     rec = get_runtime().snapshot().get("imu")
-    return jsonify(_clean({"sample": rec}))
+    return jsonify({"sample": rec})
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/imu": {"get": operation("Latest BNO055 sample (the /imu record of DESIGN.md)", tag="imu",
+                               op_id="getImu", codes=(503,))},
+}

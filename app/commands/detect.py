@@ -41,7 +41,7 @@ def add_arguments(p) -> None:
 
 def _settings(args):
     """(DetectorOptions, where each came from) from the configuration, the tag map and the flags."""
-    from app.commands.serve import detector_options
+    from app.compose import detector_options
     from app.config import load_config
     from calibration_store.store import TagMapStore
 

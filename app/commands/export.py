@@ -28,8 +28,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from drivers.recording_format import RecordingError
-    from drivers.replay import Recording
+    from drivers.recording.format import RecordingError
+    from drivers.recording.reader import Recording
 
     if not (args.tum or args.rrd or args.csv):
         print("seapose export: choose at least one of --tum, --rrd, --csv", file=sys.stderr)
@@ -45,7 +45,7 @@ def run(args) -> int:
     result: dict = {"file": args.file, "truncated": rec.truncated, "warnings": list(rec.warnings)}
     try:
         if args.tum:
-            from app.commands.serve import pipeline_options
+            from app.compose import pipeline_options
             from app.config import ConfigError, load_config
             from app.exporters.tum import export_tum
 

@@ -64,9 +64,9 @@ def _fail(msg: str, code: int = 2) -> int:
 def run(args) -> int:
     import cv2
 
-    from app.recorder import Recorder, RecorderError
     from calibration_store.camera_files import load_camera_file
     from calibration_store.schema import SchemaError, TagMap
+    from core.samples import Frame
     from drivers.footage import (
         FootageError,
         ImuCsvFormat,
@@ -75,7 +75,7 @@ def run(args) -> int:
         read_images,
         read_video,
     )
-    from drivers.sources import Frame
+    from drivers.recording.writer import Recorder, RecorderError
 
     out = Path(args.out)
     if out.exists() and not args.force:

@@ -29,11 +29,11 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from dataclasses import replace
 
-    from app.commands.serve import family_problem, pipeline_options
+    from app.compose import family_problem, pipeline_options, run_with_outputs
     from app.config import ConfigError, load_config
-    from app.pipeline import run_headless
-    from drivers.recording_format import TOPIC_IMU, RecordingError
-    from drivers.replay import ReplayRig
+    from app.outputs.tum import TumOutput
+    from drivers.recording.format import TOPIC_IMU, RecordingError
+    from drivers.recording.replay import ReplayRig
 
     try:
         cfg = load_config(args.config)
@@ -60,11 +60,17 @@ def run(args) -> int:
         log.warning("%s has no /imu: it runs without an IMU, vision-only (tag poses with a "
                     "constant-velocity model)", args.file)
     try:
-        result = run_headless(rig, options=options, out_tum=args.out_tum, out_tum_tags=args.out_tum_tags,
-                              report_dir=args.report)
+        # the outputs of a headless run: the TUM files (blocking: a replay loses no line)
+        outputs = [TumOutput(args.out_tum, blocking=True)] if args.out_tum else []
+        if args.out_tum_tags:
+            outputs.append(TumOutput(args.out_tum_tags, blocking=True, track="tags"))
     except OSError as exc:
-        print(f"seapose replay: cannot write: {exc}", file=sys.stderr)
-        return 1
+        rig.close()
+        rig.recording.close()
+        print(f"seapose replay: cannot write {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    try:
+        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report)
     finally:
         rig.close()
         rig.recording.close()

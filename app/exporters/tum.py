@@ -5,18 +5,12 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from drivers import recording_format as rf
-from drivers.replay import Recording
-from fusion.geometry import Pose
+from core.geometry import Pose
+from core.tum import tum_line
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 
 log = logging.getLogger(__name__)
-
-
-def tum_line(t_ns: int, pose: Pose) -> str:
-    """One TUM line: time in seconds, position (m), quaternion x y z w (TUM's order)."""
-    q, t = pose.q_wxyz, pose.t
-    return (f"{t_ns / 1e9:.9f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} "
-            f"{q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}")
 
 
 def write_poses(recording: Recording, topic: str, out: str | Path) -> int:
@@ -40,8 +34,8 @@ def replayed_track(recording: Recording, track: str, options=None) -> list[tuple
     """(t_ns, ``T_world_cam``) of ``track`` computed by running the pipeline over ``recording``: the
     causal fused pose at each frame, the tag-only pose of each frame with a fix, or the IMU alone
     dead-reckoned from the first fix (``imu``)."""
-    from app.pipeline import PipelineOptions, run_headless
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
+    from fusion.pipeline import PipelineOptions, run_headless
 
     rig = ReplayRig(recording.path)
     try:

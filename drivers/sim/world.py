@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose
 from core.tag_families import BLACK as CELL_BLACK
 from core.tag_families import DEFAULT_FAMILY, TagFamilyError, get_family
 from drivers.sim.render import TexturedPlane, camera_model
-from fusion.geometry import Pose
 
 log = logging.getLogger(__name__)
 

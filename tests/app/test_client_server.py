@@ -27,7 +27,7 @@ def _port() -> int:
 def _source_recording(path: Path) -> None:
     """A 3 s simulated dive (tags in view, so the filter publishes poses)."""
     from app.commands.simulate import write_sim_events
-    from app.recorder import Recorder
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
 
     rig = SimRig("tank", seed=0, duration_s=3.0, fps=10.0)  # light on CPU: the server replays it live
@@ -38,18 +38,20 @@ def _source_recording(path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app, create_wsgi_server
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     root = tmp_path_factory.mktemp("client")
     src = root / "source.mcap"
     _source_recording(src)
     data = root / "data"
     data.mkdir()
-    rt = Runtime(ReplayRig(src, speed=1.0, loop=True))
+    rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app({"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data),
+    app = create_app(overrides={
+        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
                       "CONFIG_DIR": str(root / "cfg")}, runtime=rt)
     port = _port()
     srv = create_wsgi_server(app, "127.0.0.1", port)
@@ -79,7 +81,7 @@ def test_status_and_pose(server, capsys):
 
 
 def test_record_start_stop_list_download(server, capsys, tmp_path, monkeypatch):
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     url, _, data = server
     assert _run(capsys, url, "record", "start", "--name", "dive1")[0] == 4  # no token

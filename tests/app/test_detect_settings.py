@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 
 from app.cli import main
-from app.commands.serve import detector_options
+from app.compose import detector_options
 from app.config import load_config
 from drivers.sim.rig import SimRig
 

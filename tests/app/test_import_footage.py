@@ -13,10 +13,10 @@ import pytest
 from app.cli import main
 from calibration_store.camera_files import load_camera_file
 from calibration_store.ros_yaml import to_ost_yaml
+from core.samples import Frame
 from drivers.bno055 import registers as reg
 from drivers.footage import FootageError, ImuCsvFormat, name_time, parse_columns, read_bno055_csv
 from drivers.sim.rig import SimRig
-from drivers.sources import Frame
 
 FPS = 10.0
 LOG_CLOCK_S = 100.0  # the CSV logger's clock runs 100 s ahead of the footage's

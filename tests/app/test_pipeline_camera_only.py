@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.pipeline import run_headless
+from fusion.pipeline import run_headless
 
 
 class _Frozen:

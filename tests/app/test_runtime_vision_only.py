@@ -6,8 +6,8 @@ from __future__ import annotations
 import time
 
 from app.runtime import Runtime
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 from drivers.sim.rig import SimRig
 
 

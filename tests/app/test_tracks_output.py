@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from drivers import recording_format as rf
-from drivers.replay import Recording
+from drivers.recording import format as rf
+from drivers.recording.reader import Recording
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from fusion.geometry import Pose, exp_so3, log_so3
+from core.geometry import Pose, exp_so3, log_so3
 from fusion.tag_pose import TagPoseResult
 from fusion.vision_only import VisionOnlyEstimator, VisionOnlyOptions
 

@@ -10,8 +10,9 @@ sees every frame, so it is ready when the IMU goes.
 One ``Pipeline`` is fed events (``ImuSample`` / ``Frame``) in arrival order by the
 server's runtime thread, by ``seapose replay`` and by ``seapose record``; it has no
 threads and no I/O of its own, so the same recording gives the same numbers
-everywhere. ``run_headless`` drives it over a whole rig and evaluates against
-ground truth when the rig has it.
+everywhere. ``run_headless`` drives it over a whole event source (any ``drivers`` rig:
+fusion does not import drivers, so it names only the part of the ``Rig`` it needs) and
+evaluates against ground truth when the source has it.
 """
 
 from __future__ import annotations
@@ -19,22 +20,42 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Frame, ImuSample, Rig
+from core.geometry import Pose
+from core.samples import Event, Frame, ImuSample
+from core.tum import tum_line
 from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
-from fusion.geometry import Pose
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 from fusion.vision_only import VisionOnlyEstimator, VisionOnlyOptions
 
 log = logging.getLogger(__name__)
+
+
+class Observer(Protocol):
+    """What ``run_headless`` calls on each handled event (``app.outputs.base.Output`` is one)."""
+
+    def on_imu(self, sample: ImuSample) -> None: ...
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None: ...
+
+
+class EventSource(Protocol):
+    """What the headless run needs of a rig (``drivers.sources.Rig`` is one): the calibration and
+    tag map in force, and its events in arrival order."""
+
+    calibration: Calibration
+    tagmap: TagMap
+
+    def events(self) -> Iterator[Event]: ...
 
 
 @dataclass(frozen=True)
@@ -285,13 +306,15 @@ class HeadlessResult:
 
 
 def run_headless(
-    rig: Rig,
+    rig: EventSource,
     *,
     options: PipelineOptions | None = None,
     out_tum: str | Path | None = None,
     out_tum_tags: str | Path | None = None,
     report_dir: str | Path | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
+    observers: Sequence[Observer] = (),
+    pipeline: Pipeline | None = None,
 ) -> HeadlessResult:
     """Run the pipeline over every event of ``rig`` as fast as possible.
 
@@ -300,9 +323,13 @@ def run_headless(
     the per-frame results. One thread: detection follows the filter's prediction
     (tracking mode), so a frame cannot be searched before the filter has seen the ones
     before it (a replay may decode images ahead on a thread of its own).
+
+    ``observers`` (``app.outputs`` objects) get ``on_imu(sample)`` and ``on_frame(frame, result)``
+    after the pipeline handled each event; ``pipeline`` is the one to run (default: a new one
+    from ``options``), so a caller can hand its ``estimate`` to them.
     """
     options = options or PipelineOptions(dead_reckoning=True)
-    pipe = Pipeline(rig.calibration, rig.tagmap, options)
+    pipe = pipeline or Pipeline(rig.calibration, rig.tagmap, options)
     frames: list[FrameResult] = []
     t_first = t_last = None
     wall0 = time.perf_counter()
@@ -314,8 +341,12 @@ def run_headless(
             frames.append(r)
             if on_frame is not None:
                 on_frame(r)
+            for obs in observers:
+                obs.on_frame(event, r)
         else:
             pipe.process_imu(event)
+            for obs in observers:
+                obs.on_imu(event)
     wall = time.perf_counter() - wall0
     span = 0.0 if t_first is None else (t_last - t_first) / 1e9
     summary: dict = {
@@ -342,15 +373,11 @@ def run_headless(
         if pipe.n_vision_frames:
             summary["vision_only"] = _jsonable(pipe.vision.status())
     if out_tum is not None:
-        from app.exporters.tum import tum_line
-
         with open(out_tum, "w", encoding="ascii") as fh:
             for f in frames:
                 if f.fused_T_world_cam is not None:
                     fh.write(tum_line(f.t_ns, f.fused_T_world_cam) + "\n")
     if out_tum_tags is not None:
-        from app.exporters.tum import tum_line
-
         with open(out_tum_tags, "w", encoding="ascii") as fh:
             for f in frames:
                 if f.tag_pose is not None:
