@@ -181,5 +181,7 @@ def test_scale_noise_grows_with_the_rate_and_the_acceleration():
     turn = [propagate(x0, np.zeros((DIM, DIM)), g + [0.5, 0.0, 0.0], np.array([0.0, 0.0, 1.0]), 0.01, n)[1]
             for n in (base, scaled)]
     # the same variance on each of the three axes
-    assert np.trace(turn[1][6:9, 6:9] - turn[0][6:9, 6:9]) == pytest.approx(3 * 0.01**2 * 1.0 * 0.01, rel=1e-6)
-    assert np.trace(turn[1][3:6, 3:6] - turn[0][3:6, 3:6]) == pytest.approx(3 * 0.01**2 * 0.25 * 0.01, rel=1e-3)
+    d_theta = np.trace(turn[1][6:9, 6:9] - turn[0][6:9, 6:9])
+    d_v = np.trace(turn[1][3:6, 3:6] - turn[0][3:6, 3:6])
+    assert d_theta == pytest.approx(3 * 0.01**2 * 1.0 * 0.01, rel=1e-6)
+    assert d_v == pytest.approx(3 * 0.01**2 * 0.25 * 0.01, rel=1e-3)

@@ -9,8 +9,8 @@ Deterministic (seeded simulator, one thread): no timing in it.
 import numpy as np
 import pytest
 
-from fusion.pipeline import PipelineOptions, run_headless
 from drivers.sim.rig import SimRig
+from fusion.pipeline import PipelineOptions, run_headless
 
 
 @pytest.mark.slow
