@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "doctor": "app.commands.doctor",
     "install-service": "app.commands.install_service",
     "tags": "app.commands.tags",
+    "survey": "app.commands.survey",
 }
 
 

@@ -182,17 +182,19 @@ def run_headless(
     out_tum: str | Path | None = None,
     report_dir: str | Path | None = None,
     on_frame: Callable[[FrameResult], None] | None = None,
+    tagmap: TagMap | None = None,
 ) -> HeadlessResult:
     """Run the pipeline over every event of ``rig`` as fast as possible.
 
     Returns the JSON-ready summary (counts, wall time, speed-up, timing and, when
     frames carry ground truth, the accuracy figures of ``fusion.evaluation``) and
-    the per-frame results. One thread: detection follows the filter's prediction
+    the per-frame results. ``tagmap`` replaces the rig's own map (e.g. a surveyed one). One
+    thread: detection follows the filter's prediction
     (tracking mode), so a frame cannot be searched before the filter has seen the ones
     before it (a replay may decode images ahead on a thread of its own).
     """
     options = options or PipelineOptions(dead_reckoning=True)
-    pipe = Pipeline(rig.calibration, rig.tagmap, options)
+    pipe = Pipeline(rig.calibration, rig.tagmap if tagmap is None else tagmap, options)
     frames: list[FrameResult] = []
     t_first = t_last = None
     wall0 = time.perf_counter()

@@ -299,11 +299,17 @@ class Calibration:
 
 @dataclass(frozen=True)
 class Tag:
-    """One tag of the map: ``T_world_tag`` and the black-square edge ``size`` (m)."""
+    """One tag of the map: ``T_world_tag`` and the black-square edge ``size`` (m).
+
+    ``sigma_position_m`` and ``sigma_orientation_rad`` (optional, a surveyed map's) are the
+    1-sigma of the pose along / about the world x, y, z axes.
+    """
 
     id: int
     size: float
     T_world_tag: Pose
+    sigma_position_m: tuple[float, float, float] | None = None
+    sigma_orientation_rad: tuple[float, float, float] | None = None
 
     def corners_local(self) -> np.ndarray:
         """(4, 3) TL, TR, BR, BL corners in the tag's own frame (DESIGN.md: x right, y up, z out)."""
@@ -317,7 +323,22 @@ class Tag:
     def to_dict(self) -> dict:
         d = {"id": self.id, "size": self.size}
         d.update(self.T_world_tag.to_dict())
+        if self.sigma_position_m is not None:
+            d["sigma_position_m"] = [float(v) for v in self.sigma_position_m]
+        if self.sigma_orientation_rad is not None:
+            d["sigma_orientation_rad"] = [float(v) for v in self.sigma_orientation_rad]
         return d
+
+
+def _sigma(t: dict, key: str, where: str) -> tuple[float, float, float] | None:
+    """An optional per-axis 1-sigma (3 numbers >= 0) of a surveyed tag, or None when absent."""
+    if key not in t or t[key] is None:
+        return None
+    v = _vector(t[key], 3, f"{where}.{key}")
+    for i, x in enumerate(v):
+        if x < 0:
+            raise SchemaError(f"{where}.{key}[{i}]", f"must be >= 0, got {x!r}")
+    return (v[0], v[1], v[2])
 
 
 @dataclass(frozen=True)
@@ -359,5 +380,7 @@ class TagMap:
                 raise SchemaError(f"{where}.id", f"duplicate id {tid}")
             seen.add(tid)
             size = _num(t, "size", where, positive=True)
-            tags.append(Tag(tid, size, _pose(t, where)))
+            sig_p = _sigma(t, "sigma_position_m", where)
+            sig_r = _sigma(t, "sigma_orientation_rad", where)
+            tags.append(Tag(tid, size, _pose(t, where), sig_p, sig_r))
         return TagMap(fam, tuple(tags))

@@ -1,4 +1,4 @@
-"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR]`: the pipeline over a recording, headless."""
+"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR] [--tagmap FILE]`: the pipeline, headless."""
 
 from __future__ import annotations
 
@@ -19,6 +19,8 @@ def add_arguments(p) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
                         "config dir; the calibration and tag map are the recording's)")
+    p.add_argument("--tagmap", type=Path, default=None, metavar="FILE.json",
+                   help="use this tag map instead of the recording's /tagmap (e.g. one from seapose survey)")
     p.add_argument("--speed", type=float, default=None,
                    help="pace the replay (1.0 = real time); default: as fast as possible")
 
@@ -35,6 +37,16 @@ def run(args) -> int:
     except ConfigError as exc:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
+    tagmap = None
+    if args.tagmap is not None:
+        from calibration_store.schema import SchemaError, TagMap
+
+        try:
+            tagmap = TagMap.from_dict(json.loads(args.tagmap.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:  # SchemaError and JSONDecodeError are ValueErrors
+            where = "" if isinstance(exc, SchemaError | OSError) else " (not JSON)"
+            print(f"seapose replay: --tagmap {args.tagmap}{where}: {exc}", file=sys.stderr)
+            return 2
     try:
         rig = ReplayRig(args.file, speed=args.speed)
     except (RecordingError, ValueError) as exc:
@@ -44,12 +56,14 @@ def run(args) -> int:
         print(f"seapose replay: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
-        result = run_headless(rig, options=options, out_tum=args.out_tum, report_dir=args.report)
+        result = run_headless(rig, options=options, out_tum=args.out_tum, report_dir=args.report,
+                              tagmap=tagmap)
     finally:
         rig.close()
         rig.recording.close()
     summary = dict(result.summary)
     summary["file"] = args.file
+    summary["tagmap"] = str(args.tagmap) if args.tagmap is not None else "recording"
     summary["truncated"] = rig.recording.truncated
     summary["warnings"] = list(rig.warnings)
     print(json.dumps(summary))

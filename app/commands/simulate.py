@@ -23,6 +23,9 @@ def add_arguments(p) -> None:
                    help="frame compression (default: jpeg, 3x smaller and ~2x faster to replay than "
                         "lossless png)")
     p.add_argument("--force", action="store_true", help="overwrite FILE.mcap if it exists")
+    p.add_argument("--true-tagmap", metavar="FILE.json", default=None,
+                   help="also write the tag map the simulator draws (the truth: a scenario's recording "
+                        "may carry a hand-measured one), e.g. to score a survey or replay against it")
 
 
 def run(args) -> int:
@@ -41,6 +44,15 @@ def run(args) -> int:
     except (KeyError, ValueError) as exc:
         print(f"seapose simulate: {exc}", file=sys.stderr)
         return 2
+    if args.true_tagmap is not None:
+        from calibration_store.store import atomic_write_bytes
+
+        doc = json.dumps(rig.scenario.tagmap.to_dict(), indent=1) + "\n"
+        try:
+            atomic_write_bytes(Path(args.true_tagmap), doc.encode())
+        except OSError as exc:
+            print(f"seapose simulate: cannot write {args.true_tagmap}: {exc}", file=sys.stderr)
+            return 1
     wall0 = time.perf_counter()
     try:
         rec = Recorder(out, rig.calibration, rig.tagmap, image_format=args.image_format, blocking=True,

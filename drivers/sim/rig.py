@@ -89,7 +89,9 @@ class SimRig:
         self.seed = int(seed)
         self.calibration: Calibration = (calibration if calibration is not None
                                          else Calibration(camera=self.scenario.camera))
-        self.tagmap: TagMap = self.scenario.tagmap
+        # the map the rig reports: a scenario may hand out a hand-measured one while drawing the truth
+        recorded = self.scenario.recorded_tagmap
+        self.tagmap: TagMap = recorded if recorded is not None else self.scenario.tagmap
         self.realtime = bool(realtime)
         if duration_s is None and not realtime:
             duration_s = self.scenario.duration_s

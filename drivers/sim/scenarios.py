@@ -7,6 +7,9 @@
 - ``tank_murky``: ``tank`` with water effects on.
 - ``bench``: four tags on a wall (wall vertical, world z up) and a hand-held camera
   0.7-1.3 m in front of it, wobbling.
+- ``survey``, ``survey_true``: tags on a floor and on a wall (see ``_survey``), a 60 s sweep; the
+  recording of ``survey`` carries a hand-measured map (tags off by up to 5 cm and 3 deg but the
+  reference tag 5, two tags missing), ``survey_true`` the true one.
 - ``extrinsics``: a 5 x 4 tag wall and a camera rotated about all three axes (+-25-30 deg)
   and moved +-0.15 m, for camera-IMU extrinsic calibration; 45 s.
 
@@ -36,12 +39,12 @@ from drivers.sim.trajectory import (
 )
 from drivers.sim.water import MURKY, WaterOptions
 from drivers.sim.world import tag_planes, textured_rect
-from fusion.geometry import Pose, rpy_to_rotmat
+from fusion.geometry import Pose, exp_so3, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 
 TAG_SIZE_M = 0.124
-SCENARIOS = ("tank", "tank_murky", "bench", "extrinsics")
+SCENARIOS = ("tank", "tank_murky", "bench", "extrinsics", "survey", "survey_true")
 
 # World rotation of a tag on a wall at y = 0 facing -y (towards a viewer at y < 0):
 # tag x = world x, tag y = world z (up), tag z = world -y.
@@ -84,6 +87,9 @@ class Scenario:
     water_on: bool = False
     background: int = 90
     loop_period_s: float | None = None
+    # The map the rig hands out (and a recording carries) when it is not the true one drawn
+    # (``tagmap``): a hand-measured map, for surveys. None: the true map.
+    recorded_tagmap: TagMap | None = None
 
     def planes(self) -> list[TexturedPlane]:
         """Everything to draw, in drawing order (cached: the planes keep their texture pyramids)."""
@@ -224,4 +230,88 @@ def get_scenario(name: str, seed: int = 0) -> Scenario:
         return _bench(seed)
     if name == "extrinsics":
         return _extrinsics(seed)
+    if name in SURVEY_SCENARIOS:
+        return _survey(seed, name)
     raise ValueError(f"unknown scenario {name!r}: choose one of {', '.join(SCENARIOS)}")
+
+
+# -- survey scenarios (issue 17): a floor and a wall, and a map as a tape measure leaves it -------
+
+SURVEY_SCENARIOS = ("survey", "survey_true")
+SURVEY_WALL_Y_M = 2.2  # the wall's plane, facing -y
+SURVEY_UNMAPPED_IDS = (30, 31)  # on the wall, missing from the hand-measured map
+SURVEY_REFERENCE_ID = 5  # the floor tag that defines the world: mapped exactly, the survey's anchor
+SURVEY_MAX_OFFSET_M = 0.05
+SURVEY_MAX_TILT_RAD = np.deg2rad(3.0)
+
+
+def survey_true_tagmap() -> TagMap:
+    """The true tag field: 12 tags on the floor (z = 0, faces up), 10 on the wall at y = 2.2."""
+    placement = np.random.default_rng(20261216)
+    tags = []
+    for i, (y, x) in enumerate((y, x) for y in (0.2, 0.75, 1.3) for x in (0.1, 0.7, 1.3, 1.9)):
+        yaw = placement.uniform(-np.pi, np.pi)
+        tags.append(Tag(i, TAG_SIZE_M, Pose(rpy_to_rotmat(0.0, 0.0, yaw), np.array([x, y, 0.0]))))
+    wall_ids = [20, 21, 22, 23, 24, 25, 26, 27, *SURVEY_UNMAPPED_IDS]
+    k = 0
+    for z in (0.35, 0.85):
+        for x in (0.0, 0.5, 1.0, 1.5, 2.0):
+            # a tag on a wall is not always hung square: a few degrees of roll about its normal
+            R = R_WORLD_WALLTAG @ rpy_to_rotmat(0.0, 0.0, placement.uniform(-0.1, 0.1))
+            tags.append(Tag(wall_ids[k], TAG_SIZE_M, Pose(R, np.array([x, SURVEY_WALL_Y_M, z]))))
+            k += 1
+    return TagMap(tags=tuple(tags))
+
+
+def survey_measured_tagmap(true_map: TagMap) -> TagMap:
+    """``true_map`` as a tape measure leaves it: each tag off by up to 5 cm and 3 deg (fixed draws)
+    but the reference tag, which defines the world, and the ``SURVEY_UNMAPPED_IDS`` tags missing."""
+    rng = np.random.default_rng(5)
+    tags = []
+    for t in true_map.tags:
+        if t.id in SURVEY_UNMAPPED_IDS:
+            continue
+        d = rng.normal(size=3)
+        d *= rng.uniform(0.2, 1.0) * SURVEY_MAX_OFFSET_M / np.linalg.norm(d)
+        a = rng.normal(size=3)
+        a *= rng.uniform(0.2, 1.0) * SURVEY_MAX_TILT_RAD / np.linalg.norm(a)
+        T = t.T_world_tag
+        if t.id == SURVEY_REFERENCE_ID:
+            tags.append(t)
+            continue
+        tags.append(Tag(t.id, t.size, Pose(T.R @ exp_so3(a), T.t + d)))
+    return TagMap(family=true_map.family, tags=tuple(tags))
+
+
+@lru_cache(maxsize=1)
+def _survey_backdrop() -> tuple[TexturedPlane, TexturedPlane]:
+    """A 4 x 3.2 m floor ending at the wall, and the 4 x 1.6 m wall (1 mm behind its tags)."""
+    floor = textured_rect(Pose.identity(), 4.0, 3.2, seed=17, texel_m=0.006, mean=118.0, std=20.0)
+    floor = TexturedPlane(floor.texture, Pose(np.eye(3), np.array([1.0, SURVEY_WALL_Y_M - 1.6, 0.0])),
+                          4.0, 3.2)
+    wall = textured_rect(Pose.identity(), 4.0, 1.6, seed=19, texel_m=0.004, mean=140.0, std=18.0)
+    wall = TexturedPlane(wall.texture, Pose(R_WORLD_WALLTAG, np.array([1.0, SURVEY_WALL_Y_M + 0.001, 0.8])),
+                         4.0, 1.6)
+    return floor, wall
+
+
+def _survey(seed: int, name: str) -> Scenario:
+    """A diver's 60 s sweep in front of the wall: the camera looks forward and down at 20-60 deg,
+    swinging left and right, so that floor and wall tags share frames from many angles."""
+    rng = np.random.default_rng(seed)
+    f0 = 1.0 / 60.0  # every sine a harmonic of the minute: the sweep repeats after it
+    pos = SineSum(
+        np.array([1.0, -0.35, 1.0]),
+        np.array([[0.8, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.2], [0.01, 0.01, 0.01]]),
+        np.array([2, 3, 5, 37]) * f0,
+        np.column_stack([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+        + rng.uniform(0, 0.3, size=(4, 3)),
+    )
+    amps = np.array([[0.0, 0.0, 28.0], [0.0, 18.0, 0.0], [8.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    attitude = _wobble(rng, [0.0, np.deg2rad(38.0), np.pi / 2], amps, np.array([3, 7, 11, 53]) * f0)
+    traj = BodyTrajectory(pos, attitude, R_BODY_CAM_FORWARD, period_s=60.0)
+    true_map = survey_true_tagmap()
+    recorded = survey_measured_tagmap(true_map) if name == "survey" else None
+    return Scenario(name=name, tagmap=true_map, trajectory=traj, duration_s=60.0,
+                    backdrop=_survey_backdrop(), background=70, loop_period_s=60.0,
+                    recorded_tagmap=recorded)
