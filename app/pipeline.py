@@ -24,9 +24,14 @@ from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
 from fusion.geometry import Pose
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
+from fusion.tag_residuals import TagResidualMonitor
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 log = logging.getLogger(__name__)
+
+# The moved-tag watch judges tags only on frames whose fused pose the others pin down.
+_MIN_TAGS_TO_JUDGE = 3
+_MAX_SIGMA_TO_JUDGE_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -82,11 +87,13 @@ class Pipeline:
     def __init__(self, calibration: Calibration, tagmap: TagMap, options: PipelineOptions | None = None):
         self.calibration = calibration
         self.tagmap = tagmap
+        self.tag_residuals_ids = frozenset(t.id for t in tagmap.tags)
         self.options = options or PipelineOptions()
         self.detector = TrackingDetector(self.options.detector, tagmap, calibration.camera,
                                          self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
         self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)
+        self.tag_residuals = TagResidualMonitor(tagmap, calibration.camera)  # the moved-tag watch
         self.n_imu = 0
         self.n_frames = 0
         self.n_detections = 0
@@ -138,6 +145,10 @@ class Pipeline:
         fused = getattr(update, "estimate", None)
         if fused is None and self.filter is not None:
             fused = self.filter.estimate_at(frame.t_ns)
+        if (fused is not None and fused.state == "tracking"
+                and sum(1 for d in detections if d.id in self.tag_residuals_ids) >= _MIN_TAGS_TO_JUDGE
+                and float(np.max(fused.sigma_position_m)) < _MAX_SIGMA_TO_JUDGE_M):
+            self.tag_residuals.add_frame(fused.T_world_cam, detections)
         imu_only = None
         if self.dead_reckoner is not None:
             imu_only = self.dead_reckoner.camera_pose_at(frame.t_ns)

@@ -21,6 +21,7 @@ from calibration_store.schema import Calibration, TagMap
 from drivers.sources import Frame, ImuSample, RateMeter, Rig
 from fusion.detect import Detection
 from fusion.geometry import rotation_angle, rotmat_to_rpy
+from fusion.tag_residuals import moved_tag_warning
 
 from .pipeline import FrameResult, Pipeline, PipelineOptions
 
@@ -332,6 +333,9 @@ class Runtime:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if no_tag_s is not None and no_tag_s > 5:
             warnings.append(f"no tags seen for {no_tag_s:.0f} s")
+        tags = _safe(self._pipeline.tag_residuals.status)
+        for suspect in (tags or {}).get("suspect_moved", []):
+            warnings.append(moved_tag_warning(suspect))
         return {
             "state": self._state,
             "uptime_s": round(time.time() - self.started_at, 1),
@@ -345,6 +349,7 @@ class Runtime:
             "errors": list(self._errors),
             "last_tag_s_ago": no_tag_s,
             "truth_error": self._truth_err,
+            "tags": tags,
             "subscribers": self.bus.n_subscribers,
             "warnings": warnings,
         }

@@ -62,3 +62,40 @@ def test_tagmap():
         TagMap.from_dict(d)
     with pytest.raises(SchemaError, match="size"):
         TagMap.from_dict({**d, "tags": [{**d["tags"][0], "size": 0}]})
+
+
+def _surveyed_map_doc() -> dict:
+    return {"schema": "seapose.tagmap/1", "family": "tag36h11", "tags": [
+        {"id": 3, "size": 0.124, "position": [1.0, 2.0, 0.0], "orientation_wxyz": [1.0, 0.0, 0.0, 0.0],
+         "sigma_position_m": [0.0004, 0.0005, 0.0009], "sigma_orientation_rad": [0.001, 0.0012, 0.0004]},
+        {"id": 4, "size": 0.124, "position": [1.5, 2.0, 0.0], "orientation_wxyz": [1.0, 0.0, 0.0, 0.0],
+         "surveyed_by": "someone"}]}
+
+
+def test_tagmap_sigmas_round_trip_and_stay_optional():
+    d = _surveyed_map_doc()
+    tm = TagMap.from_dict(json.loads(json.dumps(d)))
+    t3, t4 = tm.tags
+    assert t3.sigma_position_m == (0.0004, 0.0005, 0.0009)
+    assert t3.sigma_orientation_rad == (0.001, 0.0012, 0.0004)
+    assert t4.sigma_position_m is None and t4.sigma_orientation_rad is None
+    again = tm.to_dict()
+    assert again["tags"][0]["sigma_position_m"] == d["tags"][0]["sigma_position_m"]
+    assert again["tags"][0]["sigma_orientation_rad"] == d["tags"][0]["sigma_orientation_rad"]
+    assert "sigma_position_m" not in again["tags"][1]  # a map without sigmas stays as documented
+    assert "surveyed_by" not in again["tags"][1]  # unknown keys are ignored, as readers must
+    assert TagMap.from_dict(again).to_dict() == again
+
+
+@pytest.mark.parametrize("key, value, field", [
+    ("sigma_position_m", [0.1, 0.1], "tags[0].sigma_position_m"),
+    ("sigma_position_m", [0.1, -0.1, 0.1], "tags[0].sigma_position_m[1]"),
+    ("sigma_orientation_rad", [0.1, float("nan"), 0.1], "tags[0].sigma_orientation_rad[1]"),
+    ("sigma_orientation_rad", "small", "tags[0].sigma_orientation_rad"),
+])
+def test_tagmap_bad_sigmas_are_refused_naming_the_field(key, value, field):
+    d = _surveyed_map_doc()
+    d["tags"][0][key] = value
+    with pytest.raises(SchemaError) as exc:
+        TagMap.from_dict(d)
+    assert exc.value.field == field
