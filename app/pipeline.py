@@ -236,6 +236,7 @@ def run_headless(
     }
     if pipe.filter is not None:
         summary["filter"] = _jsonable(pipe.filter.status())
+    summary["tags"] = pipe.tag_residuals.status()
     if out_tum is not None:
         from app.exporters.tum import tum_line
 

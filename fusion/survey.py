@@ -350,11 +350,7 @@ def _survey(frames, prior: TagMap, camera: CameraCalibration, anchors, opt: Surv
             progress) -> SurveyResult:
     wall0 = time.perf_counter()
     prior_by_id = prior.by_id()
-    anchors = sorted({int(a) for a in (anchors or ())})
-    for a in anchors:
-        if a not in prior_by_id:
-            raise SurveyError(f"anchor tag {a} is not in the recording's tag map "
-                              f"(mapped ids: {sorted(prior_by_id) or 'none'})")
+    anchors = check_anchors(prior, anchors)
     seen_count: dict[int, int] = {}
     for f in frames:
         for tid in f.tags:
@@ -470,6 +466,17 @@ def _survey(frames, prior: TagMap, camera: CameraCalibration, anchors, opt: Surv
                   for t in report_tags if t.get("moved")],
     }
     return SurveyResult(tagmap=tagmap, report=report, covariance=cov)
+
+
+def check_anchors(prior: TagMap, anchors: Sequence[int] | None) -> list[int]:
+    """The sorted, distinct anchor ids; SurveyError naming one that is not in ``prior``."""
+    ids = sorted({int(a) for a in (anchors or ())})
+    mapped = prior.by_id()
+    for a in ids:
+        if a not in mapped:
+            raise SurveyError(f"anchor tag {a} is not in the recording's tag map "
+                              f"(mapped ids: {sorted(mapped) or 'none'})")
+    return ids
 
 
 def _camera_from_tags(f: SurveyFrame, usable: list[int], known: dict[int, Pose], sizes: dict[int, float],

@@ -45,7 +45,7 @@ def run(args) -> int:
     from calibration_store.store import atomic_write_bytes
     from drivers.recording_format import RecordingError
     from drivers.replay import Recording
-    from fusion.survey import SurveyError, SurveyOptions, survey
+    from fusion.survey import SurveyError, SurveyOptions, check_anchors, survey
 
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -62,6 +62,12 @@ def run(args) -> int:
     except OSError as exc:
         print(f"seapose survey: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    try:
+        check_anchors(rec.tagmap, args.anchor)  # before the long part
+    except SurveyError as exc:
+        rec.close()
+        print(f"seapose survey: {exc}", file=sys.stderr)
+        return 1
     options = SurveyOptions() if args.max_frames is None else SurveyOptions(max_frames=args.max_frames)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     bar = _Bar(disabled=args.no_progress)

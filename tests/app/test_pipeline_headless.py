@@ -63,3 +63,18 @@ def test_tum_output(sim_rig, tmp_path):
     assert len(lines) == sum(1 for f in res.frames if f.fused_T_world_cam is not None) > 0
     t, x, y, z, qx, qy, qz, qw = map(float, lines[-1].split())
     assert abs(qx * qx + qy * qy + qz * qz + qw * qw - 1) < 1e-6
+
+
+def test_a_tag_moved_against_the_map_is_named(sim_rig):
+    from dataclasses import replace
+
+    from fusion.geometry import Pose
+
+    rig = _Frozen(sim_rig("tank", seed=4, duration_s=6.0))
+    moved = replace(rig.tagmap, tags=tuple(
+        replace(t, T_world_tag=Pose(t.T_world_tag.R, t.T_world_tag.t + np.array([0.04, 0.0, 0.0])))
+        if t.id == 1 else t for t in rig.tagmap.tags))
+    assert run_headless(rig).summary["tags"]["suspect_moved"] == []
+    named = run_headless(rig, tagmap=moved).summary["tags"]["suspect_moved"]
+    assert [s["id"] for s in named] == [1]
+    assert 0.02 < named[0]["offset_m"] < 0.06
