@@ -49,6 +49,7 @@ def test_pose_imu_status_endpoints(live):
     assert {"imu", "camera", "detector", "filter", "recorder"} <= set(st["components"])
     assert st["rates"]["imu_hz"] > 50
     assert "cpu_percent" in st["telemetry"] and isinstance(st["warnings"], list)
+    assert st["tags"]["suspect_moved"] == []  # the moved-tag watch: the simulated map is the truth
     dets = live.get("/api/v1/detections").json()
     assert isinstance(dets["detections"], list)
 
