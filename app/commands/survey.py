@@ -134,10 +134,10 @@ def read_frames(recording, *, max_frames: int = 450, use_imu: bool = True, progr
     from fusion.detect import TagDetector
     from fusion.survey import SurveyFrame
 
-    # The pipeline's detector at full resolution: offline, accuracy comes first. On the survey
-    # scenario decimate 3 (the pipeline's) finds 56 % of the floor tags that full resolution finds,
-    # with corner errors p99 1.0 px against 0.24 px (README).
-    detector = TagDetector(replace(PipelineOptions().detector, quad_decimate=1.0))
+    # The pipeline's detector at full resolution and without its segmentation blur: offline,
+    # accuracy comes first. On the survey scenario decimate 3 found 56 % of the floor-tag sightings
+    # that full resolution finds, with corner errors p99 1.0 px against 0.24 px (README).
+    detector = TagDetector(replace(PipelineOptions().detector, quad_decimate=1.0, quad_sigma=0.0))
     cal = recording.calibration
     R_cam_imu = cal.extrinsics.T_imu_cam.R.T
     offset_ns = int(round(cal.extrinsics.time_offset_s * 1e9))  # t_imu = t_cam + offset
