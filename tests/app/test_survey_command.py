@@ -1,4 +1,4 @@
-"""`seapose survey` end to end on a small simulated recording (the survey scenario at 2 fps), and
+"""`seapose survey` end to end on a small simulated recording (the survey scenario at 2 fps, IMU at 50 Hz), and
 `seapose replay --tagmap` with the map it writes."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def survey_recording(tmp_path_factory):
     from drivers.sim.rig import SimRig
 
     path = tmp_path_factory.mktemp("survey") / "sweep.mcap"
-    rig = SimRig("survey", seed=0, duration_s=60.0, fps=2.0)
+    rig = SimRig("survey", seed=0, duration_s=60.0, fps=2.0, imu_hz=50.0)
     rec = Recorder(path, rig.calibration, rig.tagmap, blocking=True, overwrite=True)
     try:
         write_sim_events(rig, rec)
