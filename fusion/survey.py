@@ -740,6 +740,8 @@ def _results(frames, selected, solved, prior: TagMap, prior_by_id, anchors, refu
         size = sizes.get(tid, default_size)
         tags_out.append(Tag(tid, size, Pose(R, p), tuple(float(v) for v in sig[3:]),
                             tuple(float(v) for v in sig[:3])))
+        # the whole 6 x 6 [rotation about world x, y, z (rad); position (m)], for a NEES of one's own
+        entry["covariance"] = [[float(f"{v:.4g}") for v in row] for row in C]
         entry["sigma_position_m"] = [round(float(v), 6) for v in sig[3:]]
         entry["sigma_orientation_rad"] = [round(float(v), 7) for v in sig[:3]]
         if tid not in prior_by_id:

@@ -1,5 +1,5 @@
-"""`seapose survey` end to end on a small simulated recording (the survey scenario at 2 fps, IMU at 50 Hz), and
-`seapose replay --tagmap` with the map it writes."""
+"""`seapose survey` end to end on a small simulated recording (the survey scenario at 2 fps, 50 Hz IMU),
+and `seapose replay --tagmap` with the map it writes."""
 
 from __future__ import annotations
 
