@@ -1,5 +1,5 @@
 """`seapose survey` end to end on a small simulated recording (the survey scenario at 2 fps, 50 Hz IMU),
-and `seapose replay --tagmap` with the map it writes."""
+and `seapose replay --tagmap` with a map of one's own."""
 
 from __future__ import annotations
 
@@ -59,10 +59,34 @@ def test_survey_writes_the_map_and_the_report(survey_recording, tmp_path, capsys
     assert "reprojection RMS" in text and "moved against the map" in text
     assert (rep / "survey_map.png").stat().st_size > 1000 and (rep / "survey_residuals.png").exists()
 
-    # replay with the surveyed map instead of the recording's
-    assert main(["replay", str(path), "--tagmap", str(out)]) == 0
-    replay = _last_json(capsys.readouterr().out)
-    assert replay["tagmap"] == str(out) and replay["frames"] > 100
+
+def test_replay_takes_another_tag_map(tmp_path, capsys):
+    """`replay --tagmap` runs on that map (a surveyed one, sigmas and all), not the recording's."""
+    from dataclasses import replace
+
+    from app.commands.simulate import write_sim_events
+    from app.recorder import Recorder
+    from drivers.sim.rig import SimRig
+
+    path = tmp_path / "bench.mcap"
+    rig = SimRig("bench", seed=0, duration_s=1.5)
+    rec = Recorder(path, rig.calibration, rig.tagmap, blocking=True, overwrite=True)
+    try:
+        write_sim_events(rig, rec)
+    finally:
+        rec.close()
+        rig.close()
+    tm = replace(rig.tagmap, tags=tuple(replace(t, sigma_position_m=(0.001,) * 3,
+                                                sigma_orientation_rad=(0.002,) * 3) for t in rig.tagmap.tags))
+    mapped = tmp_path / "surveyed.json"
+    mapped.write_text(json.dumps(tm.to_dict()))
+    assert main(["replay", str(path), "--tagmap", str(mapped)]) == 0
+    out = _last_json(capsys.readouterr().out)
+    assert out["tagmap"] == str(mapped) and out["frames_with_pose"] > 0.8 * out["frames"]
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"schema": "seapose.tagmap/1", "family": "tag36h11", "tags": []}))
+    assert main(["replay", str(path), "--tagmap", str(empty)]) == 0
+    assert _last_json(capsys.readouterr().out)["frames_with_pose"] == 0  # no map, no tag pose
 
 
 def test_survey_refuses_bad_input_and_keeps_files(survey_recording, tmp_path, capsys):
