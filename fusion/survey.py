@@ -52,7 +52,7 @@ from scipy.stats import chi2
 from threadpoolctl import threadpool_limits
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
-from fusion.geometry import Pose, log_so3, rotation_angle
+from core.geometry import Pose, log_so3, rotation_angle
 from fusion.tag_pose import estimate_camera_pose
 from fusion.update_tags import CornerNoise
 

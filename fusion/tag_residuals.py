@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
-from fusion.geometry import Pose
+from core.geometry import Pose
 from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)

@@ -43,8 +43,8 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from calibration_store.store import atomic_write_bytes
-    from drivers.recording_format import RecordingError
-    from drivers.replay import Recording
+    from drivers.recording.format import RecordingError
+    from drivers.recording.reader import Recording
     from fusion.survey import SurveyError, SurveyOptions, check_anchors, survey
 
     out = Path(args.out)
@@ -129,9 +129,9 @@ def read_frames(recording, *, max_frames: int = 450, use_imu: bool = True, progr
     """
     import cv2
 
-    from app.pipeline import PipelineOptions
-    from drivers import recording_format as rf
+    from drivers.recording import format as rf
     from fusion.detect import TagDetector
+    from fusion.pipeline import PipelineOptions
     from fusion.survey import SurveyFrame
 
     # The pipeline's detector at full resolution and without its segmentation blur: offline,

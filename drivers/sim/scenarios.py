@@ -32,6 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose, exp_so3, rpy_to_rotmat
 from drivers.sim.imu_model import ImuNoiseParams
 from drivers.sim.render import TexturedPlane
 from drivers.sim.trajectory import (
@@ -46,7 +47,6 @@ from drivers.sim.trajectory import (
 )
 from drivers.sim.water import MURKY, TURBID, WaterOptions
 from drivers.sim.world import BLACK, WHITE, tag_planes, textured_rect
-from fusion.geometry import Pose, exp_so3, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 

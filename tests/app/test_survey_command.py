@@ -16,7 +16,7 @@ from fusion.survey import pose_errors
 @pytest.fixture(scope="module")
 def survey_recording(tmp_path_factory):
     from app.commands.simulate import write_sim_events
-    from app.recorder import Recorder
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
 
     path = tmp_path_factory.mktemp("survey") / "sweep.mcap"
@@ -65,7 +65,7 @@ def test_replay_takes_another_tag_map(tmp_path, capsys):
     from dataclasses import replace
 
     from app.commands.simulate import write_sim_events
-    from app.recorder import Recorder
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
 
     path = tmp_path / "bench.mcap"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from calibration_store.schema import Tag, TagMap
+from core.geometry import Pose, exp_so3
 from drivers.sim.scenarios import SURVEY_REFERENCE_ID, get_scenario, survey_measured_tagmap
-from fusion.geometry import Pose, exp_so3
 from fusion.survey import SurveyError, SurveyFrame, SurveyOptions, _project, pose_errors, survey
 
 

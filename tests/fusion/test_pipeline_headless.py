@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from app.pipeline import PipelineOptions, run_headless
+from fusion.pipeline import PipelineOptions, run_headless
 from fusion.tag_tracking import TrackingOptions
 
 
@@ -68,7 +68,7 @@ def test_tum_output(sim_rig, tmp_path):
 def test_a_tag_moved_against_the_map_is_named(sim_rig):
     from dataclasses import replace
 
-    from fusion.geometry import Pose
+    from core.geometry import Pose
 
     rig = _Frozen(sim_rig("tank", seed=4, duration_s=6.0))
     moved = replace(rig.tagmap, tags=tuple(

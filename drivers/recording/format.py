@@ -1,7 +1,9 @@
 """The seapose recording format (DESIGN.md "Recordings"): channel names, schemas and codecs.
 
-Shared by the writer (``app.recorder``), the reader (``drivers.replay``) and the exporters,
-so that both sides agree byte for byte. Nothing here touches files or threads.
+Shared by the writer (``drivers.recording.writer``), the reader (``drivers.recording.reader``)
+and the exporters, so that both sides agree byte for byte. Nothing here touches files or threads.
+
+
 
 Channels (MCAP, zstd chunks; ``log_time`` = sensor time ``t_ns``; ``publish_time`` =
 when the message arrived at the pipeline):
@@ -32,9 +34,9 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame as PbPoseInFra
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from calibration_store.schema import Calibration, CameraCalibration, SchemaError, TagMap
-from drivers.registry import SourceError
-from drivers.sources import ImuSample
-from fusion.geometry import Pose
+from core.errors import SourceError
+from core.geometry import Pose
+from core.samples import ImuSample
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +57,7 @@ WORLD_FRAME_ID = "world"
 class RecordingError(SourceError):
     """A file is not a readable seapose recording; the message says what is missing or wrong.
 
-    A ``drivers.registry.SourceError`` (so ``--source replay:FILE`` refusals are reported
+    A ``core.errors.SourceError`` (so ``--source replay:FILE`` refusals are reported
     like any unusable source), hence also a ``ValueError``.
     """
 
