@@ -116,15 +116,17 @@ def open_viz3d(cfg, runtime):
     return viz
 
 
-def run_with_outputs(rig, outputs, *, options, **kw):
+def run_with_outputs(rig, outputs, *, options, tagmap=None, **kw):
     """``fusion.pipeline.run_headless`` over ``rig`` feeding ``outputs`` (started first with the
     recording's calibration, tag map and the fused estimate on demand, closed last): the
-    headless commands' way to the output protocol (``seapose replay``)."""
+    headless commands' way to the output protocol (``seapose replay``). ``tagmap`` replaces the
+    recording's map (``seapose replay --tagmap``)."""
     from app.outputs.base import OutputContext
     from fusion.pipeline import Pipeline, run_headless
 
-    pipe = Pipeline(rig.calibration, rig.tagmap, options)
-    context = OutputContext(rig.calibration, rig.tagmap, pipe.estimate)
+    tagmap = rig.tagmap if tagmap is None else tagmap
+    pipe = Pipeline(rig.calibration, tagmap, options)
+    context = OutputContext(rig.calibration, tagmap, pipe.estimate)
     for out in outputs:
         out.start(context)
     try:

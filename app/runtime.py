@@ -30,6 +30,7 @@ from core.samples import Frame, ImuSample
 from drivers.sources import RateMeter, Rig
 from fusion.detect import Detection
 from fusion.pipeline import FrameResult, Pipeline, PipelineOptions
+from fusion.tag_residuals import moved_tag_warning
 
 log = logging.getLogger(__name__)
 
@@ -388,6 +389,9 @@ class Runtime:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if no_tag_s is not None and no_tag_s > 5:
             warnings.append(f"no tags seen for {no_tag_s:.0f} s")
+        tags = _safe(self._pipeline.tag_residuals.status)
+        for suspect in (tags or {}).get("suspect_moved", []):
+            warnings.append(moved_tag_warning(suspect))
         return {
             "state": self._state,
             "uptime_s": round(time.time() - self.started_at, 1),
@@ -401,6 +405,7 @@ class Runtime:
             "errors": list(self._errors),
             "last_tag_s_ago": no_tag_s,
             "truth_error": self._truth_err,
+            "tags": tags,
             "subscribers": self.bus.n_subscribers,
             "outputs": self.outputs_health(),
             "warnings": warnings,

@@ -27,9 +27,14 @@ from core.tum import tum_line
 from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
+from fusion.tag_residuals import TagResidualMonitor
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
 log = logging.getLogger(__name__)
+
+# The moved-tag watch judges tags only on frames whose fused pose the others pin down.
+_MIN_TAGS_TO_JUDGE = 3
+_MAX_SIGMA_TO_JUDGE_M = 0.01
 
 
 class Observer(Protocol):
@@ -108,11 +113,13 @@ class Pipeline:
     def __init__(self, calibration: Calibration, tagmap: TagMap, options: PipelineOptions | None = None):
         self.calibration = calibration
         self.tagmap = tagmap
+        self.tag_residuals_ids = frozenset(t.id for t in tagmap.tags)
         self.options = options or PipelineOptions()
         self.detector = TrackingDetector(self.options.detector, tagmap, calibration.camera,
                                          self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
         self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)
+        self.tag_residuals = TagResidualMonitor(tagmap, calibration.camera)  # the moved-tag watch
         self.n_imu = 0
         self.n_frames = 0
         self.n_detections = 0
@@ -164,6 +171,10 @@ class Pipeline:
         fused = getattr(update, "estimate", None)
         if fused is None and self.filter is not None:
             fused = self.filter.estimate_at(frame.t_ns)
+        if (fused is not None and fused.state == "tracking"
+                and sum(1 for d in detections if d.id in self.tag_residuals_ids) >= _MIN_TAGS_TO_JUDGE
+                and float(np.max(fused.sigma_position_m)) < _MAX_SIGMA_TO_JUDGE_M):
+            self.tag_residuals.add_frame(fused.T_world_cam, detections)
         imu_only = None
         if self.dead_reckoner is not None:
             imu_only = self.dead_reckoner.camera_pose_at(frame.t_ns)
@@ -212,6 +223,7 @@ def run_headless(
     on_frame: Callable[[FrameResult], None] | None = None,
     observers: Sequence[Observer] = (),
     pipeline: Pipeline | None = None,
+    tagmap: TagMap | None = None,
 ) -> HeadlessResult:
     """Run the pipeline over every event of ``rig`` as fast as possible.
 
@@ -223,10 +235,11 @@ def run_headless(
 
     ``observers`` (``app.outputs`` objects) get ``on_imu(sample)`` and ``on_frame(frame, result)``
     after the pipeline handled each event; ``pipeline`` is the one to run (default: a new one
-    from ``options``), so a caller can hand its ``estimate`` to them.
+    from ``options``), so a caller can hand its ``estimate`` to them. ``tagmap`` replaces the rig's
+    own map in that new one (e.g. a surveyed map).
     """
     options = options or PipelineOptions(dead_reckoning=True)
-    pipe = pipeline or Pipeline(rig.calibration, rig.tagmap, options)
+    pipe = pipeline or Pipeline(rig.calibration, rig.tagmap if tagmap is None else tagmap, options)
     frames: list[FrameResult] = []
     t_first = t_last = None
     wall0 = time.perf_counter()
@@ -261,6 +274,7 @@ def run_headless(
     }
     if pipe.filter is not None:
         summary["filter"] = _jsonable(pipe.filter.status())
+    summary["tags"] = pipe.tag_residuals.status()
     if out_tum is not None:
         with open(out_tum, "w", encoding="ascii") as fh:
             for f in frames:
