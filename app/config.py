@@ -189,6 +189,19 @@ class ServerConfig:
     auth: bool = setting(True, "state-changing API calls need the bearer token (on/off)")
     token_file: Path | None = setting(None, "file holding the API bearer token (made at first start, 0600)",
                                       derived=f"<paths.config_dir>/{TOKEN_FILE}")
+    allowed_hosts: str | None = setting(
+        None, "host names (comma-separated) the server answers to besides its IP addresses, localhost "
+              "and its own host name (a reverse proxy's name; '*' turns the DNS-rebinding check off)",
+        none="none", pattern=(r"\*|[A-Za-z0-9.\-]+(:\d+)?(\s*,\s*[A-Za-z0-9.\-]+(:\d+)?)*",
+                             "'*' or comma-separated host names"))
+    header_timeout_s: float = setting(5.0, "a request's header must arrive within this of its first byte, s",
+                                      lo=0.5, hi=300.0)
+    body_timeout_s: float = setting(15.0, "a request's body must arrive within this after its header, s",
+                                    lo=0.5, hi=3600.0)
+    write_timeout_s: float = setting(10.0, "a response (stream, download) whose client reads nothing "
+                                           "this long is closed, s", lo=1.0, hi=3600.0)
+    max_connections: int = setting(400, "open HTTP connections in all", lo=16, hi=4000)
+    max_connections_per_client: int = setting(48, "open HTTP connections from one address", lo=4, hi=4000)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The Flask app (flask-tutorial style ``create_app``) and the waitress WSGI server around it."""
+"""The Flask app (flask-tutorial style ``create_app``) and the guarded waitress WSGI server around it."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from pathlib import Path
 from flask import Flask, jsonify, redirect, send_from_directory
 from werkzeug.exceptions import HTTPException
 
+from app import request_guard
 from app.auth import load_or_create_token
+from app.jsonlimits import LimitedJSONProvider
 from app.streams import StreamHub
 from app.telemetry import Telemetry
 
@@ -30,6 +32,10 @@ DEFAULTS: dict = {
     "VISER_PORT": None,  # the 3D view's port (None: no 3D view)
     "DATA_DIR": ".",  # where recordings go (disk space is watched there)
     "MAX_CONTENT_LENGTH": 2 * 1024 * 1024,  # uploads (calibration.json, tagmap.json) are small
+    # Host names answered besides IP literals and this machine's names ("*": any); see app.request_guard
+    "ALLOWED_HOSTS": None,
+    # app.httpd.ServerLimits fields (the body limit is MAX_CONTENT_LENGTH)
+    "SERVER_LIMITS": {},
     "JSON_SORT_KEYS": False,
 }
 
@@ -55,6 +61,7 @@ def create_app(config: dict | None = None, runtime=None) -> Flask:
     flask.Flask
     """
     app = Flask(__name__, static_folder=None)
+    app.json = LimitedJSONProvider(app)
     app.config.from_mapping(DEFAULTS)
     if config:
         app.config.from_mapping(config)
@@ -79,6 +86,7 @@ def create_app(config: dict | None = None, runtime=None) -> Flask:
             log.info("optional API %s not available (%s)", modname, exc)
             continue
         app.register_blueprint(mod.bp)
+    request_guard.install(app)
     _register_errors(app)
     _register_pages(app)
     return app
@@ -119,20 +127,36 @@ def _register_pages(app: Flask) -> None:
         return redirect("/static/favicon.svg", code=302)
 
 
+def server_limits(app: Flask):
+    """The ``app.httpd.ServerLimits`` of ``app``: ``SERVER_LIMITS`` with the body limit of the app's own
+    ``MAX_CONTENT_LENGTH``, so a body the app would refuse is refused before it is read."""
+    from app.httpd import ServerLimits
+
+    fields = dict(app.config.get("SERVER_LIMITS") or {})
+    fields["max_body_bytes"] = int(app.config["MAX_CONTENT_LENGTH"])
+    return ServerLimits(**fields)
+
+
 def create_wsgi_server(app: Flask, host: str = "127.0.0.1", port: int = 8080, *, threads: int | None = None):
-    """A waitress server for ``app`` (call ``.run()``; ``.close()`` to stop).
+    """A waitress server for ``app`` with ``app.httpd``'s guard (call ``.run()``; ``.close()`` to stop).
 
     Every open SSE or MJPEG stream holds one waitress thread, so the pool is the
-    stream caps plus 8 for plain requests: streams can never starve them. Output
-    is flushed as each chunk is written (waitress sends from its first byte), and
-    a slow client's buffer is capped so its generator blocks instead of growing.
+    stream caps plus 8 for plain requests: streams can never starve them. Reading
+    requests costs no thread (waitress reads them in its select loop), and the guard
+    bounds how long one may take, how many connections one client holds, and how
+    long a response may wait for a client that does not read. Output is flushed as
+    each chunk is written, and a slow client's buffer is capped so its generator
+    blocks (for at most the write timeout) instead of growing.
     """
-    import waitress
+    from app.httpd import create_guarded_server
 
     if threads is None:
         threads = int(app.config["MAX_SSE_STREAMS"]) + int(app.config["MAX_MJPEG_STREAMS"]) + 8
-    return waitress.create_server(
-        app, host=host, port=port, threads=threads, ident="seapose",
-        outbuf_high_watermark=2 * 1024 * 1024, channel_timeout=60, connection_limit=200,
-        clear_untrusted_proxy_headers=True,
+    limits = server_limits(app)
+    server = create_guarded_server(
+        app, host=host, port=port, threads=threads, limits=limits, ident="seapose",
+        outbuf_high_watermark=256 * 1024, clear_untrusted_proxy_headers=True,
     )
+    app.extensions["seapose.httpd"] = server
+    log.info("HTTP limits: %s", limits.to_dict())
+    return server

@@ -5,8 +5,28 @@ from __future__ import annotations
 import logging
 
 from flask import abort, current_app, request
+from werkzeug.exceptions import HTTPException
+
+from app.jsonlimits import loads_limited
 
 log = logging.getLogger(__name__)
+
+
+class InsufficientStorage(HTTPException):
+    """507: werkzeug has no exception for it, so ``abort(507)`` raised LookupError (a 500)."""
+
+    code = 507
+    description = "not enough free space to store this"
+
+
+def _parse_body(raw: bytes, what: str):
+    """``raw`` as JSON within the limits of ``app.jsonlimits``, or a 400 naming the problem."""
+    try:
+        return loads_limited(raw)
+    except UnicodeDecodeError:
+        abort(400, description=f"{what} is not UTF-8 text")
+    except ValueError as exc:
+        abort(400, description=f"{what} is not acceptable JSON: {exc}")
 
 
 def get_runtime():
@@ -21,9 +41,7 @@ def json_object() -> dict:
     """The request body as a JSON object, or a 400/415 JSON error naming the problem."""
     if not request.is_json:
         abort(415, description="send a JSON body with 'Content-Type: application/json'")
-    data = request.get_json(silent=True)
-    if data is None:
-        abort(400, description="the body is not valid JSON")
+    data = _parse_body(request.get_data(cache=True), "the body")
     if not isinstance(data, dict):
         abort(400, description=f"the body must be a JSON object, got {type(data).__name__}")
     return data
@@ -31,20 +49,12 @@ def json_object() -> dict:
 
 def json_document():
     """The request body as any JSON value (object or list), from JSON or a multipart file upload."""
-    import json
-
     if request.files:
         f = next(iter(request.files.values()))
-        try:
-            return json.loads(f.read().decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            abort(400, description=f"the uploaded file is not valid JSON: {exc}")
+        return _parse_body(f.read(), "the uploaded file")
     if not request.is_json:
         abort(415, description="send JSON ('Content-Type: application/json') or a multipart file")
-    data = request.get_json(silent=True)
-    if data is None:
-        abort(400, description="the body is not valid JSON")
-    return data
+    return _parse_body(request.get_data(cache=True), "the body")
 
 
 def query_number(name: str, default: float, lo: float, hi: float, *, integer: bool = False) -> float:

@@ -132,6 +132,12 @@ def build(args: argparse.Namespace):
         "MAX_MJPEG_STREAMS": args.max_video,
         "SOURCE": source,
         "SEAPOSE_CONFIG": cfg,
+        "ALLOWED_HOSTS": cfg.server.allowed_hosts,
+        "SERVER_LIMITS": {"header_timeout_s": cfg.server.header_timeout_s,
+                          "body_timeout_s": cfg.server.body_timeout_s,
+                          "write_timeout_s": cfg.server.write_timeout_s,
+                          "max_connections": cfg.server.max_connections,
+                          "max_connections_per_client": cfg.server.max_connections_per_client},
     }, runtime=runtime)
     # The simulator draws its own world: tag-map edits then stay in memory (shown as not persistent).
     if parse_source(source)[0] == "live":
