@@ -16,6 +16,7 @@ knows better), so a replay that orders by publish time reproduces the live order
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import queue
@@ -41,13 +42,30 @@ class RecorderError(RuntimeError):
     """A recording could not be started (file exists, disk full, not writable)."""
 
 
+class RecordingExists(RecorderError):
+    """The file (or a symbolic link, even a dangling one) is already there; nothing was written."""
+
+
+class InsufficientSpace(RecorderError):
+    """Less free space than ``min_free_bytes`` on the recordings' disk; nothing was written."""
+
+
+# A new recording never follows a symbolic link (a dangling one in the folder would redirect the
+# write elsewhere) and never opens an existing file (two starts with one name would truncate each other).
+_NO_LINK = getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+_CREATE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NO_LINK
+_OVERWRITE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _NO_LINK
+
+
 class Recorder:
     """One MCAP recording in progress.
 
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file to create. Refused if it exists unless ``overwrite``.
+        The ``.mcap`` file to create (``O_EXCL | O_NOFOLLOW``): refused if anything, a dangling
+        symbolic link included, has that name, unless ``overwrite`` (which still never
+        follows a link).
     calibration : Calibration
         Written once on ``/calibration`` (and its intrinsics on ``/camera/calibration``).
     tagmap : TagMap
@@ -101,22 +119,38 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self.started_at = time.time()
 
-        if self.path.exists() and not overwrite:
-            raise RecorderError(f"{self.path} already exists")
+        if os.path.lexists(self.path) and not overwrite:
+            raise RecordingExists(f"{self.path} already exists")
         parent = self.path.parent if str(self.path.parent) else Path(".")
         parent.mkdir(parents=True, exist_ok=True)
         free = shutil.disk_usage(parent).free
         if free < self.min_free_bytes:
-            raise RecorderError(f"only {free / 1e6:.0f} MB free on {parent}, need "
-                                f"{self.min_free_bytes / 1e6:.0f} MB to record")
+            raise InsufficientSpace(f"only {free / 1e6:.0f} MB free on {parent}, need "
+                                    f"{self.min_free_bytes / 1e6:.0f} MB to record")
         try:
-            self._fh = open(self.path, "wb")  # noqa: SIM115 - closed by the writer thread
+            fd = os.open(self.path, _OVERWRITE_FLAGS if overwrite else _CREATE_FLAGS, 0o644)
+        except FileExistsError as exc:
+            raise RecordingExists(f"{self.path} already exists") from exc
         except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise RecordingExists(f"{self.path} is a symbolic link; recordings never follow one") from exc
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise InsufficientSpace(f"cannot create {self.path}: {exc.strerror}") from exc
             raise RecorderError(f"cannot create {self.path}: {exc.strerror or exc}") from exc
-        self._writer = Writer(self._fh, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(profile=rf.PROFILE, library=rf.LIBRARY)
-        self._thread = threading.Thread(target=self._run, name="seapose-recorder", daemon=True)
-        self._thread.start()
+        self._fh = os.fdopen(fd, "wb")
+        try:
+            self._writer = Writer(self._fh, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
+            self._writer.start(profile=rf.PROFILE, library=rf.LIBRARY)
+            self._thread = threading.Thread(target=self._run, name="seapose-recorder", daemon=True)
+            self._thread.start()
+        except BaseException:
+            # leave nothing behind: the file we created is ours, and half a header is no recording
+            self._fh.close()
+            try:
+                os.unlink(self.path)
+            except OSError:
+                log.exception("removing %s", self.path)
+            raise
         log.info("recording to %s", self.path)
 
     # -- producer side (pipeline thread) ---------------------------------------------------

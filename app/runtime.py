@@ -146,6 +146,9 @@ class Runtime:
         self._frame_seq = 0
         self._snap: dict = {"pose": None, "fused": None, "imu": None, "detections": [], "truth": None}
         self._recorder = None
+        self._recording_lock = threading.Lock()  # start / stop of the one recording
+        # called (path, final status) after a recording is finished: e.g. the listing's index
+        self.recording_stopped_hooks: list = []
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
         self._t_pub = {"imu": 0.0, "pose": 0.0, "status": 0.0}
@@ -386,22 +389,38 @@ class Runtime:
         self._pipeline = Pipeline(self.calibration, tagmap, self.options.pipeline)
 
     def start_recording(self, path: str | Path) -> dict:
+        """Start the one recording (``RuntimeError`` if one runs; ``RecorderError`` if it cannot start).
+
+        Check and start are one step under a lock: of parallel starts exactly one records and
+        the others create nothing.
+        """
         from .recorder import Recorder
 
-        if self._recorder is not None and not self._recorder.active:
-            self.stop_recording()  # it stopped on its own (disk low, write error): clear it
-        if self._recorder is not None:
-            raise RuntimeError("a recording is already running")
-        self._recorder = Recorder(Path(path), self.calibration, self.tagmap,
-                                  min_free_bytes=self.options.recording_min_free_bytes)
-        return self.recording_status()
+        with self._recording_lock:
+            if self._recorder is not None and not self._recorder.active:
+                self._stop_recording_locked()  # it stopped on its own (disk low, write error): clear it
+            if self._recorder is not None:
+                raise RuntimeError("a recording is already running")
+            self._recorder = Recorder(Path(path), self.calibration, self.tagmap,
+                                      min_free_bytes=self.options.recording_min_free_bytes)
+            return self.recording_status()
 
     def stop_recording(self) -> dict | None:
+        with self._recording_lock:
+            return self._stop_recording_locked()
+
+    def _stop_recording_locked(self) -> dict | None:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return None
         rec.close()
-        return rec.status()
+        status = rec.status()
+        for hook in list(self.recording_stopped_hooks):
+            try:
+                hook(rec.path, status)
+            except Exception:  # noqa: BLE001 - a listing cache must not break a stop
+                log.exception("recording-stopped hook")
+        return status
 
     def recording_status(self) -> dict | None:
         rec = self._recorder

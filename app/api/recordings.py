@@ -1,16 +1,23 @@
-"""``/api/v1/recordings``: start and stop an MCAP recording, list the recordings, download one."""
+"""``/api/v1/recordings``: start and stop an MCAP recording, list the recordings, download one.
+
+The listing comes from ``app.recording_index`` (described once, kept at stop), never from
+reading the files per call. A start is one step under the runtime's recording lock: of
+parallel starts one answers 201 and the others 409, with nothing created.
+"""
 
 from __future__ import annotations
 
 import logging
+import os
 import re
 from datetime import UTC, datetime
 from pathlib import Path
 
 from flask import Blueprint, abort, current_app, jsonify, request, send_file
 
-from app.api import get_runtime
+from app.api import InsufficientStorage, get_runtime, json_object
 from app.openapi import BEARER, ERROR
+from app.recording_index import RecordingIndex
 
 log = logging.getLogger(__name__)
 
@@ -26,9 +33,38 @@ def _require_token(view):
     return require_token(view)
 
 
+def _folder_of(app) -> Path:
+    return Path(app.config.get("RECORDINGS_DIR") or app.config.get("DATA_DIR") or ".")
+
+
 def recordings_dir() -> Path:
     """Where recordings live: config ``RECORDINGS_DIR``, else ``DATA_DIR``."""
-    return Path(current_app.config.get("RECORDINGS_DIR") or current_app.config.get("DATA_DIR") or ".")
+    return _folder_of(current_app)
+
+
+def recorder_info(status: dict) -> dict:
+    """A listing entry from a stopped recorder's ``status()`` (its own counts: no file read)."""
+    return {"name": status.get("name"), "bytes": status.get("bytes"), "duration_s": status.get("duration_s"),
+            "channels": dict(status.get("messages") or {}),
+            "complete": status.get("state") in ("stopped", "disk_full") and not status.get("error"),
+            "error": status.get("error")}
+
+
+@bp.record_once
+def _start_index(state) -> None:
+    """One index per app, started at registration: files already in the folder are described once
+    in the background, and each recording that stops is entered from the recorder's figures."""
+    app = state.app
+    index = RecordingIndex(_folder_of(app)).start()
+    app.extensions["seapose.recording_index"] = index
+    rt = app.extensions.get("seapose")
+    hooks = getattr(rt, "recording_stopped_hooks", None)
+    if hooks is not None:
+        hooks.append(lambda path, status: index.put(path, recorder_info(status)))
+
+
+def _index() -> RecordingIndex:
+    return current_app.extensions["seapose.recording_index"]
 
 
 def _file_name(raw) -> str:
@@ -52,40 +88,35 @@ def _current_path(rt) -> Path | None:
 @_require_token
 def start_recording():
     """Start recording the live pipeline: body ``{"name": "dive1"}`` (optional; default a UTC stamp)."""
-    from app.recorder import RecorderError
+    from app.recorder import InsufficientSpace, RecorderError
 
     rt = get_runtime()
-    body = {}
-    if request.content_length:
-        if not request.is_json:
-            abort(415, description="send a JSON body ({\"name\": ...}) or none")
-        body = request.get_json(silent=True)
-        if not isinstance(body, dict):
-            abort(400, description="the body must be a JSON object like {\"name\": \"dive1\"}")
+    body = json_object() if request.content_length else {}
     unknown = set(body) - {"name"}
     if unknown:
         abort(400, description=f"unknown field(s) {sorted(unknown)}; only 'name' is accepted")
     name = _file_name(body.get("name"))
     folder = recordings_dir()
     path = folder / name
-    if path.exists():
+    if os.path.lexists(path):  # a dangling symbolic link counts: it is never followed
         abort(409, description=f"a recording named {name!r} already exists")
     if _current_path(rt) is not None:
         abort(409, description="a recording is already running; stop it first "
                                "(DELETE /api/v1/recordings/current)")
-    if rt.recording_status() is not None:  # one that ended by itself (disk full, error): clear it
-        rt.stop_recording()
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        # the runtime checks, clears one that ended by itself and starts under one lock
         status = rt.start_recording(path)
+    except InsufficientSpace as exc:
+        raise InsufficientStorage(description=str(exc)) from None
     except RecorderError as exc:
-        code = 507 if "free" in str(exc) else 409
-        abort(code, description=str(exc))
+        abort(409, description=str(exc))
     except RuntimeError as exc:
         abort(409, description=str(exc))
     except OSError as exc:
         log.exception("cannot start a recording in %s", folder)
-        abort(507, description=f"cannot write to the recordings folder: {exc.strerror or exc}")
+        raise InsufficientStorage(description=f"cannot write to the recordings folder: "
+                                              f"{exc.strerror or exc}") from None
     log.info("recording started: %s", path)
     return jsonify(status), 201
 
@@ -112,29 +143,19 @@ def stop_recording():
 
 @bp.get("")
 def list_recordings():
-    """Every ``*.mcap`` in the recordings folder: name, size, duration, channels (with counts)."""
-    from drivers.replay import describe_recording
-
+    """Every ``*.mcap`` in the recordings folder: name, size, duration, channels (with counts), from
+    the index (``pending`` while a file found in the folder is still being described)."""
     rt = current_app.extensions.get("seapose")
-    folder = recordings_dir()
     current = None if rt is None else rt.recording_status()
     live_path = None if rt is None else _current_path(rt)
-    items = []
-    if folder.is_dir():
-        for p in sorted(folder.glob("*.mcap")):
-            if live_path is not None and p.resolve() == live_path:
-                items.append({"name": p.name, "bytes": current.get("bytes"),
-                              "duration_s": current.get("duration_s"),
-                              "channels": current.get("messages", {}), "complete": False,
-                              "recording": True, "error": None})
-                continue
-            try:
-                info = describe_recording(p)
-            except OSError as exc:
-                info = {"name": p.name, "bytes": None, "duration_s": None, "channels": {},
-                        "complete": False, "error": str(exc)}
-            info["recording"] = False
-            items.append(info)
+    if live_path is not None and live_path.parent != recordings_dir().resolve():
+        live_path = None
+    items = [dict(info, recording=False) for info in _index().scan(exclude=live_path)]
+    if live_path is not None:
+        items.append({"name": live_path.name, "bytes": current.get("bytes"),
+                      "duration_s": current.get("duration_s"), "channels": current.get("messages", {}),
+                      "complete": False, "recording": True, "error": None, "pending": False})
+        items.sort(key=lambda i: i["name"])
     return jsonify({"recordings": items, "current": current})
 
 
@@ -165,7 +186,7 @@ OPENAPI_PATHS: dict = {
                      "type": "object", "additionalProperties": False,
                      "properties": {"name": {"type": "string", "pattern": NAME_RE.pattern}}}}}},
                  "responses": {"201": {"description": "started", "content": _OBJ["content"]},
-                               **{str(c): ERROR for c in (400, 401, 409, 415, 503, 507)}}},
+                               **{str(c): ERROR for c in (400, 401, 403, 409, 415, 503, 507)}}},
         "get": {"summary": "List recordings: name, size, duration, channels", "operationId": "listRecordings",
                 "tags": ["recordings"], "responses": {"200": _OBJ}},
     },
