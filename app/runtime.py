@@ -374,7 +374,9 @@ class Runtime:
         """Put ``calibration`` in force (and save it through the store, atomically, with history)."""
         path = None
         if save and self.store is not None:
-            path = self.store.save(calibration)
+            # in force as written: with its saved_at stamp (status shows it)
+            calibration = self.store.save_value(calibration)
+            path = self.store.path
         optics_changed = (calibration.camera.to_dict() != self.calibration.camera.to_dict()
                           or calibration.extrinsics.to_dict() != self.calibration.extrinsics.to_dict())
         self.calibration = calibration

@@ -12,6 +12,12 @@ A store owns one JSON file (``calibration.json`` or ``tagmap.json``) and the
   directory. A process killed at any instant leaves the old or the new file,
   never a torn one. The file it replaces is first copied (atomically too) into
   ``history/``, so every save can be undone with ``restore(entry_id)``.
+- History is bounded: the last ``max_history`` entries and at most ``max_history_bytes``
+  in all, oldest first, so a save loop cannot fill the card. Two entries are never
+  pruned: the newest copy of the file in force (after a restore it is also in history) and
+  the newest copy of the last file a calibration procedure saved (``save(..., pin=True)`` /
+  ``update(..., pin=True)``: the wizards), so a loop of bad saves cannot flush the last
+  good calibration.
 - Savers in several processes (server, CLI) are serialised by an ``flock`` on
   a lock file in the same directory; readers need no lock.
 
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -51,7 +58,8 @@ log = logging.getLogger(__name__)
 CALIBRATION_FILE = "calibration.json"
 TAGMAP_FILE = "tagmap.json"
 HISTORY_DIR = "history"
-DEFAULT_MAX_HISTORY = 200  # entries kept per file; the oldest are pruned beyond this
+DEFAULT_MAX_HISTORY = 100  # entries kept per file; the oldest are pruned beyond this
+DEFAULT_MAX_HISTORY_BYTES = 8 * 1024 * 1024  # and at most this much history per file (~3 kB an entry)
 MAX_FILE_BYTES = 16 * 1024 * 1024  # refuse to parse anything larger (a calibration is ~2 kB)
 
 T = TypeVar("T")
@@ -259,15 +267,21 @@ class JsonDocumentStore(Generic[T]):
         The document (e.g. ``~/.config/seapose/calibration.json``).
     max_history : int or None
         History entries kept; the oldest are pruned beyond it. None keeps all.
+    max_history_bytes : int or None
+        Most bytes of history kept (the oldest entries are pruned beyond it). None: no limit.
     """
 
     kind = "document"
 
-    def __init__(self, path: Path, *, max_history: int | None = DEFAULT_MAX_HISTORY):
+    def __init__(self, path: Path, *, max_history: int | None = DEFAULT_MAX_HISTORY,
+                 max_history_bytes: int | None = DEFAULT_MAX_HISTORY_BYTES):
         self.path = Path(path).expanduser()
         if max_history is not None and max_history < 0:
             raise ValueError(f"max_history must be >= 0 or None, got {max_history}")
+        if max_history_bytes is not None and max_history_bytes < 0:
+            raise ValueError(f"max_history_bytes must be >= 0 or None, got {max_history_bytes}")
         self.max_history = max_history
+        self.max_history_bytes = max_history_bytes
 
     # -- per-document behaviour (subclasses) ---------------------------------------------
     def parse(self, obj) -> T:
@@ -306,6 +320,11 @@ class JsonDocumentStore(Generic[T]):
     @property
     def _stem(self) -> str:
         return self.path.stem or "document"
+
+    @property
+    def _pin_path(self) -> Path:
+        """Holds the SHA-256 of the last file saved with ``pin=True`` (a calibration procedure's)."""
+        return self.path.parent / f".{self.path.name}.pinned"
 
     # -- reading -------------------------------------------------------------------------
     def decode(self, data: bytes) -> T:
@@ -398,8 +417,15 @@ class JsonDocumentStore(Generic[T]):
         self.decode(data)  # what we write must load: refuse before touching the disk
         return data
 
-    def save(self, value: T) -> Path:
+    def save(self, value: T, *, pin: bool = False) -> Path:
         """Validate and write ``value`` atomically; the replaced file goes to ``history/``.
+
+        Parameters
+        ----------
+        value : Calibration or TagMap
+        pin : bool
+            This is a calibration procedure's result: its copy in history is never pruned
+            until another pinned save replaces it.
 
         Returns
         -------
@@ -413,15 +439,20 @@ class JsonDocumentStore(Generic[T]):
         OSError
             The directory cannot be written; the old file is still in place.
         """
+        self.save_value(value, pin=pin)
+        return self.path
+
+    def save_value(self, value: T, *, pin: bool = False) -> T:
+        """``save``, returning the value as written (e.g. with its ``saved_at`` stamp)."""
         self._check_type(value)
         prepared = self.prepare(value)
         data = self.encode(prepared)
         with self._locked():
-            self._write_locked(data)
+            self._write_locked(data, pin=pin)
         log.info("saved %s (%s)", self.path, self.summary(prepared))
-        return self.path
+        return prepared
 
-    def _write_locked(self, data: bytes) -> None:
+    def _write_locked(self, data: bytes, *, pin: bool = False) -> None:
         self._remove_stale_temps()
         try:
             previous = self.path.read_bytes()
@@ -430,7 +461,9 @@ class JsonDocumentStore(Generic[T]):
         if previous is not None:
             self._archive_locked(previous)
         atomic_write_bytes(self.path, data)
-        self._prune_locked()
+        if pin:
+            atomic_write_bytes(self._pin_path, hashlib.sha256(data).hexdigest().encode())
+        self._prune_locked(in_force=data)
 
     def _remove_stale_temps(self) -> None:
         """Temp files left by a saver that was killed (we hold the lock: nobody else writes)."""
@@ -471,15 +504,46 @@ class JsonDocumentStore(Generic[T]):
         out.sort(key=lambda e: _entry_sort_key(e[0]))
         return out
 
-    def _prune_locked(self) -> None:
-        if self.max_history is None:
+    def _prune_locked(self, in_force: bytes | None = None) -> None:
+        """Drop the oldest entries beyond ``max_history`` or ``max_history_bytes``, never the newest
+        copy of the file in force nor of the last pinned (procedure's) save."""
+        if self.max_history is None and self.max_history_bytes is None:
             return
         files = self._entry_files()
-        for _, p in files[: max(0, len(files) - self.max_history)]:
+        sizes, digests = [], []
+        for _, p in files:
+            try:
+                data = p.read_bytes()
+            except OSError:
+                data = b""
+            sizes.append(len(data))
+            digests.append(hashlib.sha256(data).hexdigest())
+        keep_digests = set()
+        if in_force is not None:
+            keep_digests.add(hashlib.sha256(in_force).hexdigest())
+        try:
+            keep_digests.add(self._pin_path.read_text(encoding="ascii").strip())
+        except (OSError, UnicodeDecodeError):
+            pass
+        protected = set()
+        for d in keep_digests:  # the newest entry of each protected content
+            idx = [i for i, di in enumerate(digests) if di == d]
+            if idx:
+                protected.add(idx[-1])
+        count, total = len(files), sum(sizes)
+        for i, (_, p) in enumerate(files):
+            over_count = self.max_history is not None and count > self.max_history
+            over_bytes = self.max_history_bytes is not None and total > self.max_history_bytes
+            if not (over_count or over_bytes):
+                break
+            if i in protected:
+                continue
             try:
                 p.unlink()
             except FileNotFoundError:
                 pass
+            count -= 1
+            total -= sizes[i]
 
     # -- history -------------------------------------------------------------------------
     def history(self) -> list[HistoryEntry]:
@@ -573,7 +637,9 @@ class CalibrationStore(JsonDocumentStore[Calibration]):
     env : mapping, optional
         Environment for the default path (default ``os.environ``).
     max_history : int or None
-        History entries kept (default 200).
+        History entries kept (default 100).
+    max_history_bytes : int or None
+        Most bytes of history kept (default 8 MiB).
 
     Examples
     --------
@@ -586,9 +652,10 @@ class CalibrationStore(JsonDocumentStore[Calibration]):
     kind = "calibration"
 
     def __init__(self, path: Path | None = None, *, env: Mapping[str, str] | None = None,
-                 max_history: int | None = DEFAULT_MAX_HISTORY):
+                 max_history: int | None = DEFAULT_MAX_HISTORY,
+                 max_history_bytes: int | None = DEFAULT_MAX_HISTORY_BYTES):
         super().__init__(path if path is not None else default_config_dir(env) / CALIBRATION_FILE,
-                         max_history=max_history)
+                         max_history=max_history, max_history_bytes=max_history_bytes)
 
     def parse(self, obj) -> Calibration:
         return Calibration.from_dict(obj)
@@ -623,13 +690,16 @@ class CalibrationStore(JsonDocumentStore[Calibration]):
             raise TypeError(f"CalibrationStore saves a Calibration, got {type(value).__name__}")
 
     def update(self, *, camera: CameraCalibration | None = None, imu: ImuCalibration | None = None,
-               extrinsics: Extrinsics | None = None) -> Path:
+               extrinsics: Extrinsics | None = None, pin: bool = False) -> Path:
         """Replace some parts of the file in force and save (read-modify-write under the lock).
 
         Parts not given are kept from the current file, so the IMU wizard and the
         camera wizard do not overwrite each other's results. If the current file is
         refused, the defaults are used for the other parts (the refused file goes
         to history, so nothing is lost) and a warning is logged.
+
+        ``pin``: the result of a calibration procedure (a wizard), kept in history until the
+        next pinned save (see the module docstring).
 
         Returns
         -------
@@ -643,7 +713,7 @@ class CalibrationStore(JsonDocumentStore[Calibration]):
             if not res.ok:
                 log.warning("updating %s over a refused file (kept in history): %s", self.path, res.error)
             prepared = self.prepare(replace(res.calibration, **parts))
-            self._write_locked(self.encode(prepared))
+            self._write_locked(self.encode(prepared), pin=pin)
         log.info("updated %s (%s) in %s", ", ".join(parts) or "nothing", self.summary(prepared), self.path)
         return self.path
 
@@ -662,9 +732,10 @@ class TagMapStore(JsonDocumentStore[TagMap]):
     kind = "tag map"
 
     def __init__(self, path: Path | None = None, *, env: Mapping[str, str] | None = None,
-                 max_history: int | None = DEFAULT_MAX_HISTORY):
+                 max_history: int | None = DEFAULT_MAX_HISTORY,
+                 max_history_bytes: int | None = DEFAULT_MAX_HISTORY_BYTES):
         super().__init__(path if path is not None else default_config_dir(env) / TAGMAP_FILE,
-                         max_history=max_history)
+                         max_history=max_history, max_history_bytes=max_history_bytes)
 
     def parse(self, obj) -> TagMap:
         return TagMap.from_dict(obj)

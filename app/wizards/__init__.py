@@ -21,7 +21,7 @@ def save_calibration_parts(runtime, **parts) -> tuple[Path | None, Calibration]:
         cal = replace(runtime.calibration, **parts).stamped()
         runtime.apply_calibration(cal, save=False)
         return None, cal
-    path = store.update(**parts)
+    path = store.update(**parts, pin=True)  # a procedure's result: never flushed from history
     res = store.load()
     cal = res.calibration if res.ok else replace(runtime.calibration, **parts).stamped()
     runtime.apply_calibration(cal, save=False)
