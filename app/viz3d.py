@@ -74,8 +74,49 @@ class ThinnedTrack:
         return len(self._pts)
 
 
+class _Viewer:
+    """One browser's own controls and scene handles: a viewer's checkboxes and its "Clear" change
+    what that viewer sees, never what another one sees (the websocket port has no token)."""
+
+    def __init__(self, client, viz: Viz3D):
+        self.client = client
+        self.own_tracks: dict[str, ThinnedTrack] | None = None  # after "Clear": from then on
+        self.drawn_version = {k: -1 for k in COLORS}
+        self.h_tracks: dict = {}
+        self.cleared = False
+        sc, gui = client.scene, client.gui
+        self.h_cam = sc.add_camera_frustum("/camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.15,
+                                           color=COLORS["fused"], visible=False)
+        self.h_imu = sc.add_frame("/imu", axes_length=0.12, axes_radius=0.006, visible=False)
+        self.h_truth_cam = sc.add_camera_frustum("/truth_camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.1,
+                                                 color=COLORS["truth"], visible=False)
+        with gui.add_folder("Show"):
+            self.cb = {
+                "fused": gui.add_checkbox("Fused trajectory", True),
+                "tag": gui.add_checkbox("Tag-only trajectory", True),
+                "truth": gui.add_checkbox("Ground truth", True),
+                "camera": gui.add_checkbox("Camera frustum", True),
+                "imu": gui.add_checkbox("IMU axes", True),
+            }
+            self.btn_clear = gui.add_button("Clear trajectories")
+        self.btn_clear.on_click(lambda _e: self.clear(viz))
+
+    def clear(self, viz: Viz3D) -> None:
+        """This viewer's trajectories restart empty; the others keep theirs."""
+        self.own_tracks = {k: ThinnedTrack(tr.min_step_m, tr.max_points) for k, tr in viz.tracks.items()}
+        self.drawn_version = {k: -1 for k in COLORS}
+        self.cleared = True
+
+    def tracks(self, shared: dict[str, ThinnedTrack]) -> dict[str, ThinnedTrack]:
+        return shared if self.own_tracks is None else self.own_tracks
+
+
 class Viz3D:
     """Runs viser on ``host:port`` and mirrors the runtime into it at ``rate_hz``.
+
+    The tags and the grid are one scene for everybody; the camera, IMU axes, trajectories and
+    the "Show" controls are per viewer (``client.scene`` / ``client.gui``), so an anonymous
+    websocket client on the viser port changes only its own view.
 
     Parameters
     ----------
@@ -83,7 +124,7 @@ class Viz3D:
     host, port : str, int
         Where viser listens (the dashboard embeds ``http://<pi>:<port>/`` in an iframe).
     rate_hz : float
-        Pose updates a second, each in one ``server.atomic()`` block.
+        Pose updates a second, each in one ``atomic()`` block per viewer.
     """
 
     def __init__(self, runtime, host: str = "127.0.0.1", port: int = 8081, *, rate_hz: float = 30.0,
@@ -94,12 +135,13 @@ class Viz3D:
         self.rate_hz = rate_hz
         self.track_period_s = track_period_s  # trajectories are re-sent this often (whole polylines)
         self.tracks = {k: ThinnedTrack(min_step_m=0.03, max_points=max_points) for k in COLORS}
-        self._drawn_version = {k: -1 for k in COLORS}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.server = None
         self.updates = 0
         self._tagmap_drawn = None
+        self._viewers: dict[int, _Viewer] = {}
+        self._viewers_lock = threading.Lock()
 
     def start(self) -> None:
         import viser
@@ -113,32 +155,40 @@ class Viz3D:
         s.scene.add_grid("/grid", width=10.0, height=10.0, cell_size=0.5, plane="xy")
         cam = self.runtime.calibration.camera
         w, h = cam.image_size
-        fov_y = 2.0 * math.atan2(h / 2.0, cam.fy)
-        self.h_cam = s.scene.add_camera_frustum("/camera", fov=fov_y, aspect=w / h, scale=0.15,
-                                                color=COLORS["fused"], visible=False)
-        self.h_imu = s.scene.add_frame("/imu", axes_length=0.12, axes_radius=0.006, visible=False)
-        self.h_truth_cam = s.scene.add_camera_frustum("/truth_camera", fov=fov_y, aspect=w / h, scale=0.1,
-                                                      color=COLORS["truth"], visible=False)
-        self.h_tracks = {}
-        with s.gui.add_folder("Show"):
-            self.cb = {
-                "fused": s.gui.add_checkbox("Fused trajectory", True),
-                "tag": s.gui.add_checkbox("Tag-only trajectory", True),
-                "truth": s.gui.add_checkbox("Ground truth", True),
-                "camera": s.gui.add_checkbox("Camera frustum", True),
-                "imu": s.gui.add_checkbox("IMU axes", True),
-            }
-            self.btn_clear = s.gui.add_button("Clear trajectories")
-        self.btn_clear.on_click(lambda _e: self.clear())
+        self.fov_y = 2.0 * math.atan2(h / 2.0, cam.fy)
+        self.aspect = w / h
+        s.on_client_connect(self._add_viewer)
+        s.on_client_disconnect(self._drop_viewer)
         self._draw_tagmap()
         self._thread = threading.Thread(target=self._run, name="viz3d", daemon=True)
         self._thread.start()
         log.info("3D view (viser) on http://%s:%d/", self.host, self.port)
 
+    def _add_viewer(self, client) -> None:
+        try:
+            viewer = _Viewer(client, self)
+        except Exception:  # noqa: BLE001 - a viewer that left while being set up
+            log.exception("3D view: setting up viewer %s", getattr(client, "client_id", "?"))
+            return
+        with self._viewers_lock:
+            self._viewers[client.client_id] = viewer
+
+    def _drop_viewer(self, client) -> None:
+        with self._viewers_lock:
+            self._viewers.pop(client.client_id, None)
+
+    def viewers(self) -> list[_Viewer]:
+        with self._viewers_lock:
+            return list(self._viewers.values())
+
     def clear(self) -> None:
+        """Every trajectory restarts empty (the server's own action, e.g. a new dive)."""
         for k in self.tracks:
             self.tracks[k] = ThinnedTrack(self.tracks[k].min_step_m, self.tracks[k].max_points)
-            self._drawn_version[k] = -1
+        for v in self.viewers():
+            v.own_tracks = None
+            v.drawn_version = {k: -1 for k in COLORS}
+            v.cleared = True
 
     def stop(self) -> None:
         self._stop.set()
@@ -194,34 +244,51 @@ class Viz3D:
         snap = rt.snapshot()
         poses = {"fused": pose_of(snap.get("fused")), "tag": pose_of(snap.get("pose")),
                  "truth": pose_of(snap.get("truth"))}
+        viewers = self.viewers()
         for k, pq in poses.items():
             if pq is not None:
                 self.tracks[k].add(pq[0])
-        s = self.server
-        with s.atomic():
-            cam_pose = poses["fused"] or poses["tag"]
-            show_cam = cam_pose is not None and self.cb["camera"].value
-            self.h_cam.visible = show_cam
+                for v in viewers:
+                    if v.own_tracks is not None:
+                        v.own_tracks[k].add(pq[0])
+        cam_pose = poses["fused"] or poses["tag"]
+        imu_pose = None
+        if cam_pose is not None:
+            imu_pose = pose_of((snap.get("fused") or {}).get("T_world_imu"))
+            if imu_pose is None:  # tag-only: the IMU through the extrinsic
+                R_imu_cam = rt.calibration.extrinsics.T_imu_cam.R
+                R_world_imu = quat_to_rotmat(cam_pose[1]) @ R_imu_cam.T
+                imu_pose = (cam_pose[0], rotmat_to_quat(R_world_imu))
+        for v in viewers:
+            try:
+                self._draw_viewer(v, poses, cam_pose, imu_pose, redraw_tracks)
+            except Exception:  # noqa: BLE001 - a viewer that just left
+                log.debug("3D view: drawing for a viewer failed", exc_info=True)
+        self.updates += 1
+
+    def _draw_viewer(self, v: _Viewer, poses: dict, cam_pose, imu_pose, redraw_tracks: bool) -> None:
+        c = v.client
+        with c.atomic():
+            v.h_cam.visible = cam_pose is not None and v.cb["camera"].value
             if cam_pose is not None:
-                self.h_cam.position, self.h_cam.wxyz = cam_pose[0], cam_pose[1]
-                imu_pose = pose_of((snap.get("fused") or {}).get("T_world_imu"))
-                if imu_pose is None:  # tag-only: the IMU through the extrinsic
-                    R_imu_cam = rt.calibration.extrinsics.T_imu_cam.R
-                    R_world_imu = quat_to_rotmat(cam_pose[1]) @ R_imu_cam.T
-                    imu_pose = (cam_pose[0], rotmat_to_quat(R_world_imu))
-                self.h_imu.position, self.h_imu.wxyz = imu_pose
-            self.h_imu.visible = cam_pose is not None and self.cb["imu"].value
+                v.h_cam.position, v.h_cam.wxyz = cam_pose[0], cam_pose[1]
+                v.h_imu.position, v.h_imu.wxyz = imu_pose
+            v.h_imu.visible = cam_pose is not None and v.cb["imu"].value
             truth = poses["truth"]
-            self.h_truth_cam.visible = truth is not None and self.cb["truth"].value
+            v.h_truth_cam.visible = truth is not None and v.cb["truth"].value
             if truth is not None:
-                self.h_truth_cam.position, self.h_truth_cam.wxyz = truth[0], truth[1]
-            for k, tr in self.tracks.items():
-                visible = bool(self.cb[k].value)
-                if redraw_tracks and tr.version != self._drawn_version[k] and len(tr) >= 2:
-                    self._drawn_version[k] = tr.version
-                    self.h_tracks[k] = s.scene.add_line_segments(
+                v.h_truth_cam.position, v.h_truth_cam.wxyz = truth[0], truth[1]
+            if v.cleared:  # drop this viewer's drawn trajectories; redrawn once they have points
+                v.cleared = False
+                for h in v.h_tracks.values():
+                    h.remove()
+                v.h_tracks.clear()
+            for k, tr in v.tracks(self.tracks).items():
+                visible = bool(v.cb[k].value)
+                if redraw_tracks and tr.version != v.drawn_version[k] and len(tr) >= 2:
+                    v.drawn_version[k] = tr.version
+                    v.h_tracks[k] = c.scene.add_line_segments(
                         f"/traj/{k}", tr.segments(), COLORS[k], thickness=3.0, thickness_units="screen",
                         visible=visible)
-                elif k in self.h_tracks:
-                    self.h_tracks[k].visible = visible
-        self.updates += 1
+                elif k in v.h_tracks:
+                    v.h_tracks[k].visible = visible
