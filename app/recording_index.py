@@ -4,20 +4,25 @@ Describing a recording that was cut short means reading all of it (it has no MCA
 with a few large files and parallel listings that stalled the whole API. Here a file is
 described once: when a recording stops, from the recorder's own counts (no read at all); a
 file found in the folder (at start, or copied in later) by one background thread, one file
-at a time. Entries are keyed by (size, mtime, inode), so a file that changes is described
-again, once. The index is kept in ``.seapose-index.json`` in the folder (atomic writes), so a
-restart does not read the files again either. A listing is a ``scandir`` and a dictionary
-lookup per file; an entry still waiting for its description says ``"pending": true``.
+at a time, in a child process (reading a large file costs CPU, and in the server's own
+process its GIL would slow every request). Entries are keyed by (size, mtime, inode), so a
+file that changes is described again, once. The index is kept in ``.seapose-index.json`` in
+the folder (atomic writes), so a restart does not read the files again either. A listing is
+a ``scandir`` and a dictionary lookup per file; an entry still waiting for its description
+says ``"pending": true``.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
 import os
 import queue
 import threading
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -45,14 +50,16 @@ class RecordingIndex:
         The recordings folder.
     describe : callable, optional
         ``path -> {"name", "bytes", "duration_s", "channels", "complete", "error"}`` (default
-        ``drivers.replay.describe_recording``); runs only in the background thread.
+        ``drivers.replay.describe_recording``, run in a child process); runs only in the
+        background thread.
     persist : bool
         Keep the index in ``folder/.seapose-index.json``.
     """
 
     def __init__(self, folder: Path, *, describe: Callable[[Path], dict] | None = None, persist: bool = True):
         self.folder = Path(folder)
-        self._describe = describe or _default_describe
+        self._describe = describe
+        self._pool: ProcessPoolExecutor | None = None
         self._persist = persist
         self._lock = threading.Lock()
         self._entries: dict[str, dict] = {}  # name -> {"key": [...], "info": {...}}
@@ -112,6 +119,21 @@ class RecordingIndex:
         self._queue.put(None)
         if self._thread is not None:
             self._thread.join(5)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def _describe_file(self, path: Path) -> dict:
+        if self._describe is not None:
+            return self._describe(path)
+        if self._pool is None:
+            # spawn, not fork: the server has threads (a forked child could inherit a held lock)
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            return self._pool.submit(_default_describe, path).result()
+        except BrokenProcessPool:
+            log.warning("the recording describer process died; describing %s in this process", path)
+            self._pool = None
+            return _default_describe(path)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -121,7 +143,7 @@ class RecordingIndex:
             path = self.folder / name
             try:
                 st = os.lstat(path)
-                info = self._describe(path)
+                info = self._describe_file(path)
             except OSError as exc:
                 info = {"name": name, "bytes": None, "duration_s": None, "channels": {}, "complete": False,
                         "error": str(exc)}

@@ -71,7 +71,7 @@ class ServerProc:
 
 
 def start_server(base: Path, *, auth: bool = True, config: str = "", args: tuple[str, ...] = (),
-                 startup_s: float = 60.0) -> ServerProc:
+                 min_free_mb: int = 1, startup_s: float = 60.0) -> ServerProc:
     """Start ``seapose serve --source sim`` on a free loopback port with its own config folder.
 
     ``config`` is extra TOML appended to the generated ``config.toml``.
@@ -82,7 +82,7 @@ def start_server(base: Path, *, auth: bool = True, config: str = "", args: tuple
     rec_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
     (config_dir / "config.toml").write_text(
-        f'[recording]\ndir = "{rec_dir}"\nmin_free_mb = 1\n\n' + config, encoding="utf-8")
+        f'[recording]\ndir = "{rec_dir}"\nmin_free_mb = {min_free_mb}\n\n' + config, encoding="utf-8")
     env = {k: v for k, v in os.environ.items() if not k.startswith("SEAPOSE_")}
     tmp_dir = base / "tmp"  # the server's temporary folder, so a test can see what it spools
     tmp_dir.mkdir(exist_ok=True)
