@@ -161,3 +161,53 @@ def test_order_survives_a_clock_that_jumps_back(tmp_path, monkeypatch):
     entries = s.history()
     assert [e.summary.split()[2] for e in entries] == ["fx=520.0", "fx=510.0"]  # pruned the oldest
     assert entries[0].archived_at.startswith("1970")
+
+
+def _fxs(store: CalibrationStore) -> list[float]:
+    return [float(e.summary.split()[2][3:]) for e in store.history()]
+
+
+def test_history_is_bounded_in_bytes(tmp_path):
+    s = CalibrationStore(tmp_path / "calibration.json", max_history=None, max_history_bytes=10_000)
+    s.save(cal_fx(300.0))
+    size = len((tmp_path / "calibration.json").read_bytes())
+    for i in range(40):
+        s.save(cal_fx(301.0 + i))
+    total = sum(e.size_bytes for e in s.history())
+    assert total <= 10_000 and len(s.history()) == 10_000 // size
+    assert _fxs(s)[0] == 339.0  # the newest kept, the oldest dropped
+
+
+def test_a_save_loop_keeps_the_pinned_save(tmp_path):
+    """The wizards' save (pin=True) survives any number of later saves, by count and by bytes."""
+    s = CalibrationStore(tmp_path / "calibration.json", max_history=3, max_history_bytes=50_000)
+    s.save(cal_fx(400.0))
+    s.update(camera=cal_fx(450.0).camera, pin=True)  # a wizard's Accept
+    for i in range(20):
+        s.save(cal_fx(500.0 + i))
+    fxs = _fxs(s)
+    assert 450.0 in fxs and len(fxs) == 3
+    assert fxs[:2] == [518.0, 517.0]
+    # a newer pinned save takes the protection over
+    s.update(camera=cal_fx(460.0).camera, pin=True)
+    for i in range(5):
+        s.save(cal_fx(600.0 + i))
+    assert 460.0 in _fxs(s) and 450.0 not in _fxs(s)
+
+
+def test_wizard_saves_are_pinned(tmp_path):
+    from app.wizards import save_calibration_parts
+
+    class Rt:
+        calibration = cal_fx(400.0)
+        store = CalibrationStore(tmp_path / "calibration.json", max_history=2)
+
+        def apply_calibration(self, cal, *, save=True):
+            self.calibration = cal
+
+    rt = Rt()
+    rt.store.save(cal_fx(400.0))
+    save_calibration_parts(rt, camera=cal_fx(450.0).camera)
+    for i in range(6):
+        rt.store.save(cal_fx(500.0 + i))
+    assert 450.0 in _fxs(rt.store)
