@@ -53,9 +53,8 @@ def test_dns_rebinding_is_refused(open_server):
     srv = open_server
     host = f"evil.example:{srv.port}"
     for method, path in (("GET", "/api/v1/pose"), ("GET", "/api/v1/stream"), ("POST", "/api/v1/recordings")):
-        r = srv.request(method, path, auth=False,
-                        headers={"Host": host, "Origin": f"http://{host}", "Content-Type": "application/json"},
-                        data=b"{}")
+        headers = {"Host": host, "Origin": f"http://{host}", "Content-Type": "application/json"}
+        r = srv.request(method, path, auth=False, headers=headers, data=b"{}")
         assert r.status_code == 421, (method, path, r.status_code)
         assert "host name" in r.json()["error"]
     # the server's own names and addresses, and the configured proxy name, are answered
@@ -77,6 +76,7 @@ def test_same_origin_mutations_pass_and_507_is_json(open_server):
     assert r.status_code == 507
     assert not list(srv.recordings_dir.glob("*.mcap"))
     # a same-origin PUT with a multipart file (the calibration page's upload) passes the checks
+    doc = b'{"schema": "seapose.tagmap/1", "family": "tag36h11", "tags": []}'
     r = srv.request("PUT", "/api/v1/tagmap", auth=False, headers={"Origin": origin},
-                    files={"file": ("tagmap.json", b'{"schema": "seapose.tagmap/1", "family": "tag36h11", "tags": []}')})
+                    files={"file": ("tagmap.json", doc)})
     assert r.status_code == 200, r.text
