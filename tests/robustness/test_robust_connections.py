@@ -14,9 +14,10 @@ from robust_server import ATTACKER, LOOPBACK, closed_by_server, connect, percent
 
 pytestmark = pytest.mark.slow
 
-# Low caps, so that 300 slow clients from ten addresses reach the global cap and the eviction
-# has to work; the per-client cap stays at its default.
-CONFIG = "[server]\nmax_connections = 120\n"
+# A low global cap, so that 300 slow clients from ten addresses reach it and the eviction has to
+# work (the per-client cap stays at its default, 48), and a 5 s write timeout (default 10 s) to
+# keep the stream test short.
+CONFIG = "[server]\nmax_connections = 120\nwrite_timeout_s = 5.0\n"
 
 
 @pytest.fixture(scope="module")
@@ -276,7 +277,8 @@ def _wait_stream(url: str, kind: str, deadline_s: float) -> tuple[float, int]:
 
 def test_non_reading_clients_free_their_stream_slots(server):
     """Case 7: 20 sockets ask for the live stream and 10 for the video and never read; a new
-    dashboard gets both within a bound (write timeout 10 s + time to fill the socket buffers)."""
+    dashboard gets both within a bound (write timeout + time to fill the socket buffers), and
+    every slot holder is cut."""
     sse = _open_non_readers(server.port, "/api/v1/stream", 20)
     video = _open_non_readers(server.port, "/api/v1/camera.mjpg", 10)
     try:
