@@ -46,7 +46,7 @@ except (ImportError, AttributeError):
 
 log = logging.getLogger(__name__)
 
-_REFUSED_BODY = b'{"error": "too many connections from this host; retry later"}'
+_REFUSED_BODY = b'{"error": "too many open connections (from this address, or in all); retry later"}'
 _REFUSED = (b"HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nConnection: close\r\n"
             b"Retry-After: 5\r\nContent-Length: %d\r\n\r\n" % len(_REFUSED_BODY)) + _REFUSED_BODY
 
