@@ -4,8 +4,8 @@ Describing a recording that was cut short means reading all of it (it has no MCA
 with a few large files and parallel listings that stalled the whole API. Here a file is
 described once: when a recording stops, from the recorder's own counts (no read at all); a
 file found in the folder (at start, or copied in later) by one background thread, one file
-at a time, in a child process (reading a large file costs CPU, and in the server's own
-process its GIL would slow every request). Entries are keyed by (size, mtime, inode), so a
+at a time, in a child process at a lower CPU priority (reading a large file costs CPU; in
+the server's own process its GIL would slow every request). Entries are keyed by (size, mtime, inode), so a
 file that changes is described again, once. The index is kept in ``.seapose-index.json`` in
 the folder (atomic writes), so a restart does not read the files again either. A listing is
 a ``scandir`` and a dictionary lookup per file; an entry still waiting for its description
@@ -16,19 +16,20 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
 import os
 import queue
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 
 INDEX_FILE = ".seapose-index.json"
 _SCHEMA = "seapose.recording-index/1"
+DESCRIBE_TIMEOUT_S = 1800.0  # a child still reading one file after this is stopped
+_CHILD_NICE = 10  # the describer yields the CPU to the server and its pipeline
 
 
 def _key(st: os.stat_result) -> list[int]:
@@ -59,7 +60,7 @@ class RecordingIndex:
     def __init__(self, folder: Path, *, describe: Callable[[Path], dict] | None = None, persist: bool = True):
         self.folder = Path(folder)
         self._describe = describe
-        self._pool: ProcessPoolExecutor | None = None
+        self._child: subprocess.Popen | None = None
         self._persist = persist
         self._lock = threading.Lock()
         self._entries: dict[str, dict] = {}  # name -> {"key": [...], "info": {...}}
@@ -117,23 +118,35 @@ class RecordingIndex:
     def stop(self) -> None:
         self._stop.set()
         self._queue.put(None)
+        child = self._child
+        if child is not None and child.poll() is None:
+            child.kill()
         if self._thread is not None:
             self._thread.join(5)
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _describe_file(self, path: Path) -> dict:
         if self._describe is not None:
             return self._describe(path)
-        if self._pool is None:
-            # spawn, not fork: the server has threads (a forked child could inherit a held lock)
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        root = str(Path(__file__).resolve().parents[1])
+        paths = (root, os.environ.get("PYTHONPATH"))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
+        child = subprocess.Popen([sys.executable, "-m", "app.recording_index", str(path)], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._child = child
         try:
-            return self._pool.submit(_default_describe, path).result()
-        except BrokenProcessPool:
-            log.warning("the recording describer process died; describing %s in this process", path)
-            self._pool = None
-            return _default_describe(path)
+            out, err = child.communicate(timeout=DESCRIBE_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.communicate()
+            raise OSError(f"describing took more than {DESCRIBE_TIMEOUT_S:.0f} s") from None
+        finally:
+            self._child = None
+        if child.returncode != 0:
+            if self._stop.is_set():
+                raise OSError("stopped")
+            tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
+            raise OSError(f"the describer failed ({child.returncode}): {tail[0]}")
+        return json.loads(out)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -145,6 +158,8 @@ class RecordingIndex:
                 st = os.lstat(path)
                 info = self._describe_file(path)
             except OSError as exc:
+                if self._stop.is_set():
+                    break
                 info = {"name": name, "bytes": None, "duration_s": None, "channels": {}, "complete": False,
                         "error": str(exc)}
                 st = None
@@ -209,3 +224,17 @@ class RecordingIndex:
         if gone:
             self._save()
         return items
+
+
+def main(argv: list[str]) -> int:
+    """``python -m app.recording_index FILE``: print the description of FILE as JSON (the child)."""
+    try:
+        os.nice(_CHILD_NICE)
+    except OSError:
+        pass
+    sys.stdout.write(json.dumps(_default_describe(Path(argv[0]))) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -219,4 +219,7 @@ def run(args: argparse.Namespace) -> int:
         if viz is not None:
             viz.stop()
         runtime.stop()
+        index = app.extensions.get("seapose.recording_index")
+        if index is not None:
+            index.stop()  # and its describer child, if one is reading a file
     return 0

@@ -6,16 +6,8 @@ import hashlib
 import json
 
 import pytest
-from robust_server import start_server
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = start_server(tmp_path_factory.mktemp("robust-cal"))
-    yield srv
-    srv.stop()
 
 
 def _in_force(srv) -> tuple[bytes | None, int]:

@@ -128,7 +128,7 @@ def test_listing_cost_is_flat_in_the_number_of_cut_short_files(server, tmp_path)
     a busy host; the 19 new ones are still being described in the background), and /pose while
     8 clients list in a loop."""
     assert server.request("POST", "/api/v1/recordings", json={"name": "seed"}).status_code == 201
-    time.sleep(3.0)
+    time.sleep(2.0)
     assert server.request("DELETE", "/api/v1/recordings/current").status_code == 200
     src = tmp_path / "seed.mcap"
     shutil.move(server.recordings_dir / "seed.mcap", src)

@@ -8,7 +8,7 @@ import time
 import msgspec
 import pytest
 import zstandard
-from robust_server import LOOPBACK, free_port, start_server
+from robust_server import LOOPBACK
 
 pytestmark = pytest.mark.slow
 
@@ -69,13 +69,6 @@ class ViserClient:
         self.ws.close()
 
 
-@pytest.fixture(scope="module")
-def viz_server(tmp_path_factory):
-    srv = start_server(tmp_path_factory.mktemp("robust-viz"), args=("--viser-port", str(free_port())))
-    yield srv
-    srv.stop()
-
-
 def _viser_port(srv) -> int:
     info = srv.get("/api/v1/info").json()
     port = info.get("viser_port") or info.get("viz3d", {}).get("port")
@@ -88,8 +81,8 @@ def _hidden(messages: list[dict], name: str) -> bool:
                and m.get("visible") is False for m in messages)
 
 
-def test_a_websocket_client_cannot_change_another_viewer(viz_server):
-    port = _viser_port(viz_server)
+def test_a_websocket_client_cannot_change_another_viewer(server):
+    port = _viser_port(server)
     a, b = ViserClient(port), ViserClient(port)
     try:
         cam_a = a.gui_uuid("Camera frustum", "GuiCheckboxMessage")
