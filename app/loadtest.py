@@ -204,7 +204,10 @@ def run_benchmark(duration_s: float = 60.0, *, baseline_s: float = 15.0, sse: in
     runtime.start()
     app = create_app({"AUTH": True, "API_TOKEN": "loadtest-token-0000000000", "CONFIG_DIR": str(tmp),
                       "DATA_DIR": str(tmp), "MAX_SSE_STREAMS": max(16, sse + 2),
-                      "MAX_MJPEG_STREAMS": max(6, mjpeg + 1)}, runtime=runtime)
+                      "MAX_MJPEG_STREAMS": max(6, mjpeg + 1),
+                      # every simulated client is 127.0.0.1: the per-address share is the whole cap
+                      "MAX_SSE_STREAMS_PER_CLIENT": max(16, sse + 2),
+                      "MAX_MJPEG_STREAMS_PER_CLIENT": max(6, mjpeg + 1)}, runtime=runtime)
     port = _free_port()
     server = create_wsgi_server(app, "127.0.0.1", port)
     th = threading.Thread(target=server.run, daemon=True)

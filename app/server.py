@@ -28,6 +28,9 @@ DEFAULTS: dict = {
     "CONFIG_DIR": str(DEFAULT_CONFIG_DIR),
     "MAX_SSE_STREAMS": 16,
     "MAX_MJPEG_STREAMS": 6,
+    # streams of each kind one client address may hold (None: half of the cap, at least 1)
+    "MAX_SSE_STREAMS_PER_CLIENT": None,
+    "MAX_MJPEG_STREAMS_PER_CLIENT": None,
     "MJPEG_MAX_FPS": 30.0,
     "VISER_PORT": None,  # the 3D view's port (None: no 3D view)
     "DATA_DIR": ".",  # where recordings go (disk space is watched there)
@@ -73,8 +76,10 @@ def create_app(config: dict | None = None, runtime=None) -> Flask:
         app.config["API_TOKEN"] = token
         app.config["TOKEN_CREATED"] = created
     app.extensions["seapose"] = runtime
+    per_client = {k: int(app.config[f"MAX_{k.upper()}_STREAMS_PER_CLIENT"]) for k in ("sse", "mjpeg")
+                  if app.config[f"MAX_{k.upper()}_STREAMS_PER_CLIENT"] is not None}
     app.extensions["seapose.hub"] = StreamHub({"sse": int(app.config["MAX_SSE_STREAMS"]),
-                                               "mjpeg": int(app.config["MAX_MJPEG_STREAMS"])})
+                                               "mjpeg": int(app.config["MAX_MJPEG_STREAMS"])}, per_client)
     app.extensions["seapose.telemetry"] = Telemetry(app.config["DATA_DIR"])
 
     for modname in _BLUEPRINTS:

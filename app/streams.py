@@ -19,17 +19,20 @@ KEEPALIVE_S = 5.0  # a comment line this often finds clients that left while not
 
 
 class StreamLimitReached(Exception):
-    """Raised by ``StreamHub.acquire`` when every stream slot of a kind is taken."""
+    """Raised by ``StreamHub.acquire`` when every stream slot of a kind is taken (or this client's share)."""
 
-    def __init__(self, kind: str, limit: int):
-        super().__init__(f"too many concurrent {kind} streams (limit {limit}); close one and retry")
+    def __init__(self, kind: str, limit: int, *, per_client: bool = False):
+        who = " from this address" if per_client else ""
+        super().__init__(f"too many concurrent {kind} streams{who} (limit {limit}); close one and retry")
         self.kind = kind
         self.limit = limit
+        self.per_client = per_client
 
 
 @dataclass
 class _Slot:
     kind: str
+    client: str | None = None
     opened_at: float = field(default_factory=time.monotonic)
     released: bool = False
 
@@ -41,23 +44,36 @@ class StreamHub:
     ----------
     limits : dict[str, int]
         Most concurrent streams per kind, e.g. ``{"sse": 16, "mjpeg": 6}``.
+    per_client : dict[str, int], optional
+        Most concurrent streams per kind from one client address (default: half of
+        ``limits``, at least 1), so that one machine, e.g. with sockets it never reads,
+        cannot take every slot while the server waits for its buffers to fill.
     """
 
-    def __init__(self, limits: dict[str, int]):
+    def __init__(self, limits: dict[str, int], per_client: dict[str, int] | None = None):
         self.limits = dict(limits)
+        self.per_client = {k: max(1, v // 2) for k, v in limits.items()}
+        self.per_client.update(per_client or {})
         self._lock = threading.Lock()
         self._open: dict[str, int] = {k: 0 for k in limits}
+        self._by_client: dict[tuple[str, str], int] = {}
         self.refused: dict[str, int] = {k: 0 for k in limits}
         self.dropped_messages = 0
 
-    def acquire(self, kind: str) -> _Slot:
-        """Take a slot of ``kind`` or raise ``StreamLimitReached``."""
+    def acquire(self, kind: str, client: str | None = None) -> _Slot:
+        """Take a slot of ``kind`` for ``client`` (its address) or raise ``StreamLimitReached``."""
         with self._lock:
             if self._open[kind] >= self.limits[kind]:
                 self.refused[kind] += 1
                 raise StreamLimitReached(kind, self.limits[kind])
+            if client is not None:
+                n = self._by_client.get((kind, client), 0)
+                if n >= self.per_client[kind]:
+                    self.refused[kind] += 1
+                    raise StreamLimitReached(kind, self.per_client[kind], per_client=True)
+                self._by_client[(kind, client)] = n + 1
             self._open[kind] += 1
-        return _Slot(kind)
+        return _Slot(kind, client)
 
     def release(self, slot: _Slot | None) -> None:
         """Give a slot back; a second release of the same slot (or of None) does nothing."""
@@ -68,6 +84,13 @@ class StreamHub:
                 return
             slot.released = True
             self._open[slot.kind] = max(0, self._open[slot.kind] - 1)
+            if slot.client is not None:
+                key = (slot.kind, slot.client)
+                n = self._by_client.get(key, 0) - 1
+                if n > 0:
+                    self._by_client[key] = n
+                else:
+                    self._by_client.pop(key, None)
 
     def add_dropped(self, n: int) -> None:
         if n:
@@ -77,7 +100,8 @@ class StreamHub:
     def stats(self) -> dict:
         with self._lock:
             return {"open": dict(self._open), "limits": dict(self.limits),
-                    "refused": dict(self.refused), "dropped_messages": self.dropped_messages}
+                    "per_client": dict(self.per_client), "refused": dict(self.refused),
+                    "dropped_messages": self.dropped_messages}
 
 
 def refused_response(exc: StreamLimitReached):
@@ -110,11 +134,11 @@ def mjpeg_response(render: Callable[[], bytes | None], wait_frame: Callable, *, 
     an ``mjpeg`` slot of the app's ``StreamHub`` (a 503 when none is free) and gives it back when
     the response closes, or at once if the response cannot be built.
     """
-    from flask import Response, current_app, stream_with_context
+    from flask import Response, current_app, request, stream_with_context
 
     hub: StreamHub = current_app.extensions["seapose.hub"]
     try:
-        slot = hub.acquire("mjpeg")
+        slot = hub.acquire("mjpeg", request.remote_addr)
     except StreamLimitReached as exc:
         return refused_response(exc)
 

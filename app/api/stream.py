@@ -30,7 +30,7 @@ def stream():
         names = asked
     max_s = query_number("max_s", 0.0, 0.0, 86400.0)
     try:
-        slot = hub.acquire("sse")
+        slot = hub.acquire("sse", request.remote_addr)
     except StreamLimitReached as exc:
         return refused_response(exc)
 

@@ -14,7 +14,9 @@ from live_server_fixtures import TOKEN, read_sse, start_live_server
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     srv = start_live_server(tmp_path_factory.mktemp("cfg"),
-                            extra={"MAX_SSE_STREAMS": 4, "MAX_MJPEG_STREAMS": 2})
+                            extra={"MAX_SSE_STREAMS": 4, "MAX_MJPEG_STREAMS": 2,
+                                   # every client here is 127.0.0.1: the per-address share is the cap
+                                   "MAX_SSE_STREAMS_PER_CLIENT": 4, "MAX_MJPEG_STREAMS_PER_CLIENT": 2})
     srv.wait_for(lambda: srv.get("/api/v1/imu").json()["sample"], 20, "a first IMU sample")
     srv.wait_for(lambda: srv.runtime.latest_frame(), 20, "a first frame")
     yield srv

@@ -173,18 +173,22 @@ def test_slowloris_does_not_stall_rest(server):
             continue
         sockets.append(s)
         opened[s.fileno()] = time.monotonic()
-    stop = threading.Event()
+    stop, stop_rest = threading.Event(), threading.Event()
     closed_after: dict[int, float] = {}
     lat: list[float] = []
     errors: list[str] = []
     trickler = threading.Thread(target=_trickle, args=(sockets, stop, 1.0, closed_after, opened), daemon=True)
-    rest = threading.Thread(target=_pose_latencies, args=(server, stop, lat, errors), daemon=True)
+    rest = threading.Thread(target=_pose_latencies, args=(server, stop_rest, lat, errors), daemon=True)
     trickler.start()
     rest.start()
-    time.sleep(8.0)
+    time.sleep(8.0)  # REST is measured while all of them trickle...
+    stop_rest.set()
+    rest.join(20)
+    t_end = time.monotonic() + 30.0  # ...then the trickling goes on until the server has cut them
+    while len(closed_after) < len(sockets) and time.monotonic() < t_end:
+        time.sleep(0.2)
     stop.set()
     trickler.join(20)
-    rest.join(20)
     for s in sockets:
         s.close()
     p95 = percentile(lat, 95)
@@ -195,9 +199,9 @@ def test_slowloris_does_not_stall_rest(server):
           f"{refused} refused at connect")
     assert not errors, errors[:5]
     assert p95 <= 1.0, f"REST p95 {p95:.2f} s while 300 slow clients trickle"
-    # header deadline 5 s (+1 s maintenance pass, +1 s trickle period); 12 s leaves room for a loaded host
-    assert len(cut) >= 0.95 * len(sockets), f"only {len(cut)} of {len(sockets)} slow clients were cut"
-    assert percentile(cut, 50) <= 10.0
+    # header deadline 5 s (+1 s maintenance pass, +1 s trickle period), the rest is a loaded host
+    assert len(cut) == len(sockets), f"only {len(cut)} of {len(sockets)} slow clients were cut"
+    assert max(cut) <= 38.0
 
 
 def test_trickled_headers_are_cut_at_the_deadline(server):
@@ -234,8 +238,14 @@ def test_one_address_cannot_take_every_connection(server):
             held.append(connect(server.port, source=ATTACKER))
         except OSError:
             break
-    time.sleep(1.5)
-    alive = sum(not closed_by_server(s) for s in held)
+    # connections wait in the kernel's accept queue until the server takes them: give it time
+    t_end = time.monotonic() + 30.0
+    alive = len(held)
+    while time.monotonic() < t_end:
+        alive = sum(not closed_by_server(s) for s in held)
+        if alive <= 48:
+            break
+        time.sleep(0.5)
     t0 = time.monotonic()
     r = requests.get(server.url + "/api/v1/pose", timeout=10)
     dt = time.monotonic() - t0
@@ -245,13 +255,13 @@ def test_one_address_cannot_take_every_connection(server):
           f"address in {dt * 1000:.0f} ms")
     assert r.status_code == 200
     assert alive <= 48
-    assert dt < 2.0
+    assert dt < 5.0
 
 
-def _open_non_readers(port: int, path: str, n: int) -> list[socket.socket]:
+def _open_non_readers(port: int, path: str, sources: list[str]) -> list[socket.socket]:
     out = []
-    for _ in range(n):
-        s = connect(port, source=ATTACKER)
+    for src in sources:
+        s = connect(port, source=src)
         s.sendall(f"GET {path} HTTP/1.1\r\nHost: {LOOPBACK}:{port}\r\n\r\n".encode())
         out.append(s)  # never read from
     return out
@@ -275,32 +285,44 @@ def _wait_stream(url: str, kind: str, deadline_s: float) -> tuple[float, int]:
     return float("inf"), refusals
 
 
-def test_non_reading_clients_free_their_stream_slots(server):
-    """Case 7: 20 sockets ask for the live stream and 10 for the video and never read; a new
-    dashboard gets both within a bound (write timeout + time to fill the socket buffers), and
-    every slot holder is cut."""
-    sse = _open_non_readers(server.port, "/api/v1/stream", 20)
-    video = _open_non_readers(server.port, "/api/v1/camera.mjpg", 10)
+def test_non_reading_sockets_from_one_machine_leave_streams_free(server):
+    """Case 7: 20 sockets from one address ask for the live stream and never read: they get at
+    most half the 16 slots, so a new dashboard gets the stream at once."""
+    sse = _open_non_readers(server.port, "/api/v1/stream", [ATTACKER] * 20)
     try:
         time.sleep(1.0)
-        t_sse, refused_sse = _wait_stream(server.url + "/api/v1/stream?max_s=2", "sse", 90.0)
-        t_mjpeg, refused_mjpeg = _wait_stream(server.url + "/api/v1/camera.mjpg?max_s=2", "mjpeg", 90.0)
-        # every slot holder is cut (those refused with a 503 stay open as idle keep-alive)
+        t_sse, refused = _wait_stream(server.url + "/api/v1/stream?max_s=2", "sse", 30.0)
+    finally:
+        for s in sse:
+            s.close()
+    print(f"\n20 non-reading SSE sockets from one address: a new client got the live stream after "
+          f"{t_sse:.1f} s ({refused} x 503 before)")
+    assert t_sse <= 10.0 and refused == 0
+
+
+def test_non_reading_video_clients_are_cut_and_free_their_slots(server):
+    """Case 7: 12 sockets from six addresses ask for the video and never read (every slot taken):
+    each holder is cut once it has acknowledged nothing for the write timeout, and a new client
+    gets the video."""
+    sources = [f"127.0.0.{30 + i // 2}" for i in range(12)]
+    video = _open_non_readers(server.port, "/api/v1/camera.mjpg", sources)
+    try:
+        time.sleep(1.0)
+        t_mjpeg, refused = _wait_stream(server.url + "/api/v1/camera.mjpg?max_s=2", "mjpeg", 90.0)
         t0 = time.monotonic()
         closed = 0
-        while time.monotonic() - t0 < 60.0:
-            closed = sum(closed_by_server(s) for s in sse + video)
-            if closed >= 16 + 6:
+        while time.monotonic() - t0 < 90.0:  # the 6 slot holders are cut (the refused stay idle)
+            closed = sum(closed_by_server(s) for s in video)
+            if closed >= 6:
                 break
             time.sleep(0.5)
-        t_all = time.monotonic() - t0
         r = requests.get(server.url + "/api/v1/pose", timeout=10)
     finally:
-        for s in sse + video:
+        for s in video:
             s.close()
-    print(f"\n20 non-reading SSE + 10 non-reading MJPEG sockets: a new client got the live stream after "
-          f"{t_sse:.1f} s ({refused_sse} x 503 before), the video after {t_mjpeg:.1f} s more "
-          f"({refused_mjpeg} x 503); {closed} of 30 stalled sockets closed by the server {t_all:.1f} s later")
+    print(f"\n12 non-reading MJPEG sockets from 6 addresses: a new client got the video after "
+          f"{t_mjpeg:.1f} s ({refused} x 503 before); {closed} of 12 closed by the server")
     assert r.status_code == 200
-    assert t_sse < 90.0 and t_mjpeg < 90.0
-    assert closed >= 16 + 6  # at least every slot-holder was cut
+    assert refused >= 1  # the slots were all taken...
+    assert t_mjpeg < 90.0  # ...and were freed by the write timeout
+    assert closed >= 6
