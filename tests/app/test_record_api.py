@@ -70,8 +70,16 @@ def test_start_stop_list_download(setup):
     r = client.delete("/api/v1/recordings/current", headers=AUTH)
     assert r.status_code == 200 and r.get_json()["state"] == "stopped"
     assert client.delete("/api/v1/recordings/current", headers=AUTH).status_code == 409
-    listing = client.get("/api/v1/recordings").get_json()
-    by_name = {i["name"]: i for i in listing["recordings"]}
+    # the stopped recording is listed from the recorder's figures at once; a file found in the
+    # folder is described once in the background (app.recording_index), listed as pending till then
+    t_end = time.monotonic() + 60
+    while True:
+        listing = client.get("/api/v1/recordings").get_json()
+        by_name = {i["name"]: i for i in listing["recordings"]}
+        if not by_name["junk.mcap"]["pending"] or time.monotonic() > t_end:
+            break
+        time.sleep(0.2)
+    assert by_name[name]["pending"] is False
     assert by_name["junk.mcap"]["error"]  # listed, with the reason it is unreadable
     assert by_name[name]["complete"] and by_name[name]["channels"]["/imu"] > 20
     assert client.post("/api/v1/recordings", json={"name": name}, headers=AUTH).status_code == 409
