@@ -1,18 +1,16 @@
-"""JSON request bodies with limits: nesting depth, number size, no NaN/Infinity; the app's JSON provider.
+"""JSON request bodies with limits: nesting depth, number size, no NaN or Infinity.
 
 A 500-level nested unknown key used to pass validation (unknown keys are kept), get saved,
 and then break every later ``GET /calibration`` with a RecursionError; a 400-digit integer
 answered 500. Every body the API reads goes through ``loads_limited`` (Flask's
-``request.get_json`` uses the provider below), so such a body is a 400 before any view
-sees it.
+``request.get_json`` too, through the app's JSON provider in ``app.server``), so such a body
+is a 400 before any view sees it.
 """
 
 from __future__ import annotations
 
 import json
 import math
-
-from flask.json.provider import DefaultJSONProvider
 
 MAX_DEPTH = 32  # a calibration is 4 levels deep; a tag map 4
 MAX_NUMBER_CHARS = 40  # digits of one number literal (float64 needs 17 significant digits)
@@ -75,10 +73,3 @@ def loads_limited(data: str | bytes, *, max_depth: int = MAX_DEPTH):
         raise JsonLimitError(f"nested deeper than {max_depth} levels") from None
     check_depth(obj, max_depth)
     return obj
-
-
-class LimitedJSONProvider(DefaultJSONProvider):
-    """Flask's JSON provider with ``loads`` limited (``request.get_json`` and ``flask.json.loads``)."""
-
-    def loads(self, s: str | bytes, **kwargs):
-        return loads_limited(s)

@@ -37,7 +37,7 @@ def _key(st: os.stat_result) -> list[int]:
 
 
 def _default_describe(path: Path) -> dict:
-    from drivers.replay import describe_recording
+    from drivers.recording.reader import describe_recording
 
     return describe_recording(path)
 
@@ -51,7 +51,7 @@ class RecordingIndex:
         The recordings folder.
     describe : callable, optional
         ``path -> {"name", "bytes", "duration_s", "channels", "complete", "error"}`` (default
-        ``drivers.replay.describe_recording``, run in a child process); runs only in the
+        ``drivers.recording.reader.describe_recording``, run in a child process); runs only in the
         background thread.
     persist : bool
         Keep the index in ``folder/.seapose-index.json``.

@@ -1,73 +1,108 @@
-"""The Flask app (flask-tutorial style ``create_app``) and the guarded waitress WSGI server around it."""
+"""The Flask app (flask-tutorial style ``create_app(cfg, runtime)``) and the guarded waitress WSGI server.
+
+Every setting comes from ``app.config.Config`` (``flask_settings``); ``overrides`` (Flask keys,
+as the tutorial's ``test_config``) are for tests and tools that build an app by hand.
+"""
 
 from __future__ import annotations
 
 import importlib
 import logging
-import os
+from collections.abc import Mapping
 from pathlib import Path
 
 from flask import Flask, jsonify, redirect, send_from_directory
+from flask.json.provider import DefaultJSONProvider
 from werkzeug.exceptions import HTTPException
 
 from app import request_guard
 from app.auth import load_or_create_token
-from app.jsonlimits import LimitedJSONProvider
-from app.streams import StreamHub
+from app.jsonlimits import loads_limited
+from app.streams import StreamHub, json_safe
 from app.telemetry import Telemetry
 
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-DEFAULT_CONFIG_DIR = Path(os.environ.get("SEAPOSE_CONFIG_DIR", Path.home() / ".config" / "seapose"))
+# Flask's own limits, not settings of the instrument.
+MAX_UPLOAD_BYTES = 2 * 1024 * 1024  # uploads (calibration.json, tagmap.json) are small
 
-DEFAULTS: dict = {
-    "AUTH": True,  # False: --no-auth (closed lab network); the dashboard shows a banner
-    "API_TOKEN": None,  # None: read or make TOKEN_FILE
-    "TOKEN_FILE": None,  # None: CONFIG_DIR/api_token
-    "CONFIG_DIR": str(DEFAULT_CONFIG_DIR),
-    "MAX_SSE_STREAMS": 16,
-    "MAX_MJPEG_STREAMS": 6,
-    # streams of each kind one client address may hold (None: half of the cap, at least 1)
-    "MAX_SSE_STREAMS_PER_CLIENT": None,
-    "MAX_MJPEG_STREAMS_PER_CLIENT": None,
-    "MJPEG_MAX_FPS": 30.0,
-    "VISER_PORT": None,  # the 3D view's port (None: no 3D view)
-    "DATA_DIR": ".",  # where recordings go (disk space is watched there)
-    "MAX_CONTENT_LENGTH": 2 * 1024 * 1024,  # uploads (calibration.json, tagmap.json) are small
-    # Host names answered besides IP literals and this machine's names ("*": any); see app.request_guard
-    "ALLOWED_HOSTS": None,
-    # app.httpd.ServerLimits fields (the body limit is MAX_CONTENT_LENGTH)
-    "SERVER_LIMITS": {},
-    "JSON_SORT_KEYS": False,
-}
 
-# Blueprints of this package, then optional ones other parts provide (registered when importable).
+class SeaposeJSONProvider(DefaultJSONProvider):
+    """Flask's JSON with NaN and infinities as null (a filter not yet initialised reports NaN;
+    browsers refuse NaN), so no blueprint has to clean its answer."""
+
+    def dumps(self, obj, **kwargs) -> str:
+        return super().dumps(json_safe(obj), **kwargs)
+
+    def loads(self, s, **kwargs):
+        """Request bodies within ``app.jsonlimits``'s depth and number limits (a ``ValueError``: 400)."""
+        return loads_limited(s)
+
+
+def flask_settings(cfg) -> dict:
+    """The Flask config keys the blueprints read, every one from ``cfg`` (an ``app.config.Config``)."""
+    return {
+        "AUTH": cfg.server.auth,  # False: --no-auth (closed lab network); the dashboard shows a banner
+        "API_TOKEN": None,  # None: read or make TOKEN_FILE
+        "TOKEN_FILE": str(cfg.server.token_file),
+        "CONFIG_DIR": str(cfg.paths.config_dir),
+        "MAX_SSE_STREAMS": cfg.server.max_sse_streams,
+        "MAX_MJPEG_STREAMS": cfg.server.max_mjpeg_streams,
+        "MJPEG_MAX_FPS": cfg.server.mjpeg_max_fps,
+        "VISER_PORT": None,  # the 3D view's port once it listens (None: no 3D view)
+        "DATA_DIR": str(cfg.recording.dir),  # disk space is watched there
+        "RECORDINGS_DIR": str(cfg.recording.dir),
+        "SOURCE": cfg.source_spec,
+        "SEAPOSE_CONFIG": cfg,
+        "MAX_CONTENT_LENGTH": MAX_UPLOAD_BYTES,
+        # streams of each kind one client address may hold (None: half of the cap, at least 1)
+        "MAX_SSE_STREAMS_PER_CLIENT": None,
+        "MAX_MJPEG_STREAMS_PER_CLIENT": None,
+        # host names answered besides IP literals and this machine's names ("*": any): app.request_guard
+        "ALLOWED_HOSTS": cfg.server.allowed_hosts,
+        # app.httpd.ServerLimits fields (its body limit is MAX_CONTENT_LENGTH)
+        "SERVER_LIMITS": {"header_timeout_s": cfg.server.header_timeout_s,
+                          "body_timeout_s": cfg.server.body_timeout_s,
+                          "write_timeout_s": cfg.server.write_timeout_s,
+                          "max_connections": cfg.server.max_connections,
+                          "max_connections_per_client": cfg.server.max_connections_per_client},
+    }
+
+# Every API area's blueprint. All are part of the app: one that fails to import is a bug and stops
+# create_app with its traceback, rather than silently leaving its endpoints out.
 _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream", "app.api.camera",
-               "app.api.calibration", "app.api.wizard_imu", "app.api.docs")
-_OPTIONAL_BLUEPRINTS = ("app.api.recordings", "app.api.wizard_camera")
+               "app.api.calibration", "app.api.wizard_imu", "app.api.docs", "app.api.recordings",
+               "app.api.wizard_camera")
 
 
-def create_app(config: dict | None = None, runtime=None) -> Flask:
+def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> Flask:
     """Build the seapose web app.
 
     Parameters
     ----------
-    config : dict, optional
-        Overrides of ``DEFAULTS`` (Flask config keys), e.g. ``{"AUTH": False}``.
+    cfg : app.config.Config, optional
+        The configuration (default: ``load_config()``, the same file, env and XDG folders as
+        every command).
     runtime : app.runtime.Runtime, optional
         The running pipeline; stored in ``app.extensions["seapose"]``. Without one,
         data endpoints answer 503.
+    overrides : mapping, optional
+        Flask config keys over those of ``cfg`` (tests: ``{"TESTING": True, "AUTH": False}``).
 
     Returns
     -------
     flask.Flask
     """
+    if cfg is None:
+        from app.config import load_config
+
+        cfg = load_config()
     app = Flask(__name__, static_folder=None)
-    app.json = LimitedJSONProvider(app)
-    app.config.from_mapping(DEFAULTS)
-    if config:
-        app.config.from_mapping(config)
+    app.json = SeaposeJSONProvider(app)
+    app.config.from_mapping(flask_settings(cfg))
+    if overrides:
+        app.config.from_mapping(overrides)
     if app.config["AUTH"] and not app.config["API_TOKEN"]:
         tf = app.config["TOKEN_FILE"]
         token_path = Path(tf) if tf else Path(app.config["CONFIG_DIR"]) / "api_token"
@@ -77,20 +112,13 @@ def create_app(config: dict | None = None, runtime=None) -> Flask:
         app.config["TOKEN_CREATED"] = created
     app.extensions["seapose"] = runtime
     per_client = {k: int(app.config[f"MAX_{k.upper()}_STREAMS_PER_CLIENT"]) for k in ("sse", "mjpeg")
-                  if app.config[f"MAX_{k.upper()}_STREAMS_PER_CLIENT"] is not None}
+                  if app.config.get(f"MAX_{k.upper()}_STREAMS_PER_CLIENT") is not None}
     app.extensions["seapose.hub"] = StreamHub({"sse": int(app.config["MAX_SSE_STREAMS"]),
                                                "mjpeg": int(app.config["MAX_MJPEG_STREAMS"])}, per_client)
     app.extensions["seapose.telemetry"] = Telemetry(app.config["DATA_DIR"])
 
     for modname in _BLUEPRINTS:
         app.register_blueprint(importlib.import_module(modname).bp)
-    for modname in _OPTIONAL_BLUEPRINTS:
-        try:
-            mod = importlib.import_module(modname)
-        except ImportError as exc:
-            log.info("optional API %s not available (%s)", modname, exc)
-            continue
-        app.register_blueprint(mod.bp)
     request_guard.install(app)
     _register_errors(app)
     _register_pages(app)

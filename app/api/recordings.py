@@ -88,7 +88,7 @@ def _current_path(rt) -> Path | None:
 @_require_token
 def start_recording():
     """Start recording the live pipeline: body ``{"name": "dive1"}`` (optional; default a UTC stamp)."""
-    from app.recorder import InsufficientSpace, RecorderError
+    from drivers.recording.writer import InsufficientSpace, RecorderError
 
     rt = get_runtime()
     body = json_object() if request.content_length else {}
