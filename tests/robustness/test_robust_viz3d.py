@@ -92,7 +92,15 @@ def test_a_websocket_client_cannot_change_another_viewer(server):
         clear_a = a.gui_uuid("Clear trajectories", "GuiButtonMessage")
         clear_b = b.gui_uuid("Clear trajectories", "GuiButtonMessage")
         assert len({cam_a, cam_b}) == 2 and len({clear_a, clear_b}) == 2  # per-viewer controls
-        time.sleep(1.0)
+        # both views are live (the camera moves) before A acts
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            t_live = time.monotonic() - 1.0
+            if all(any(m.get("type") == "SetPositionMessage" for m in c.since(t_live)) for c in (a, b)):
+                break
+            time.sleep(0.2)
+        else:
+            raise AssertionError("no live 3D updates within 30 s")
         t0 = time.monotonic()
         # A: its own controls, then B's ids (a client that learnt them): turn off, clear
         a.send_update(cam_a, value=False)
