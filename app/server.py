@@ -1,4 +1,4 @@
-"""The Flask app (flask-tutorial style ``create_app(cfg, runtime)``) and the waitress WSGI server.
+"""The Flask app (flask-tutorial style ``create_app(cfg, runtime)``) and the guarded waitress WSGI server.
 
 Every setting comes from ``app.config.Config`` (``flask_settings``); ``overrides`` (Flask keys,
 as the tutorial's ``test_config``) are for tests and tools that build an app by hand.
@@ -15,7 +15,9 @@ from flask import Flask, jsonify, redirect, send_from_directory
 from flask.json.provider import DefaultJSONProvider
 from werkzeug.exceptions import HTTPException
 
+from app import request_guard
 from app.auth import load_or_create_token
+from app.jsonlimits import loads_limited
 from app.streams import StreamHub, json_safe
 from app.telemetry import Telemetry
 
@@ -32,6 +34,10 @@ class SeaposeJSONProvider(DefaultJSONProvider):
 
     def dumps(self, obj, **kwargs) -> str:
         return super().dumps(json_safe(obj), **kwargs)
+
+    def loads(self, s, **kwargs):
+        """Request bodies within ``app.jsonlimits``'s depth and number limits (a ``ValueError``: 400)."""
+        return loads_limited(s)
 
 
 def flask_settings(cfg) -> dict:
@@ -50,6 +56,17 @@ def flask_settings(cfg) -> dict:
         "SOURCE": cfg.source_spec,
         "SEAPOSE_CONFIG": cfg,
         "MAX_CONTENT_LENGTH": MAX_UPLOAD_BYTES,
+        # streams of each kind one client address may hold (None: half of the cap, at least 1)
+        "MAX_SSE_STREAMS_PER_CLIENT": None,
+        "MAX_MJPEG_STREAMS_PER_CLIENT": None,
+        # host names answered besides IP literals and this machine's names ("*": any): app.request_guard
+        "ALLOWED_HOSTS": cfg.server.allowed_hosts,
+        # app.httpd.ServerLimits fields (its body limit is MAX_CONTENT_LENGTH)
+        "SERVER_LIMITS": {"header_timeout_s": cfg.server.header_timeout_s,
+                          "body_timeout_s": cfg.server.body_timeout_s,
+                          "write_timeout_s": cfg.server.write_timeout_s,
+                          "max_connections": cfg.server.max_connections,
+                          "max_connections_per_client": cfg.server.max_connections_per_client},
     }
 
 # Every API area's blueprint. All are part of the app: one that fails to import is a bug and stops
@@ -94,12 +111,15 @@ def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> F
         app.config["API_TOKEN"] = token
         app.config["TOKEN_CREATED"] = created
     app.extensions["seapose"] = runtime
+    per_client = {k: int(app.config[f"MAX_{k.upper()}_STREAMS_PER_CLIENT"]) for k in ("sse", "mjpeg")
+                  if app.config.get(f"MAX_{k.upper()}_STREAMS_PER_CLIENT") is not None}
     app.extensions["seapose.hub"] = StreamHub({"sse": int(app.config["MAX_SSE_STREAMS"]),
-                                               "mjpeg": int(app.config["MAX_MJPEG_STREAMS"])})
+                                               "mjpeg": int(app.config["MAX_MJPEG_STREAMS"])}, per_client)
     app.extensions["seapose.telemetry"] = Telemetry(app.config["DATA_DIR"])
 
     for modname in _BLUEPRINTS:
         app.register_blueprint(importlib.import_module(modname).bp)
+    request_guard.install(app)
     _register_errors(app)
     _register_pages(app)
     return app
@@ -140,20 +160,36 @@ def _register_pages(app: Flask) -> None:
         return redirect("/static/favicon.svg", code=302)
 
 
+def server_limits(app: Flask):
+    """The ``app.httpd.ServerLimits`` of ``app``: ``SERVER_LIMITS`` with the body limit of the app's own
+    ``MAX_CONTENT_LENGTH``, so a body the app would refuse is refused before it is read."""
+    from app.httpd import ServerLimits
+
+    fields = dict(app.config.get("SERVER_LIMITS") or {})
+    fields["max_body_bytes"] = int(app.config["MAX_CONTENT_LENGTH"])
+    return ServerLimits(**fields)
+
+
 def create_wsgi_server(app: Flask, host: str = "127.0.0.1", port: int = 8080, *, threads: int | None = None):
-    """A waitress server for ``app`` (call ``.run()``; ``.close()`` to stop).
+    """A waitress server for ``app`` with ``app.httpd``'s guard (call ``.run()``; ``.close()`` to stop).
 
     Every open SSE or MJPEG stream holds one waitress thread, so the pool is the
-    stream caps plus 8 for plain requests: streams can never starve them. Output
-    is flushed as each chunk is written (waitress sends from its first byte), and
-    a slow client's buffer is capped so its generator blocks instead of growing.
+    stream caps plus 8 for plain requests: streams can never starve them. Reading
+    requests costs no thread (waitress reads them in its select loop), and the guard
+    bounds how long one may take, how many connections one client holds, and how
+    long a response may wait for a client that does not read. Output is flushed as
+    each chunk is written, and a slow client's buffer is capped so its generator
+    blocks (for at most the write timeout) instead of growing.
     """
-    import waitress
+    from app.httpd import create_guarded_server
 
     if threads is None:
         threads = int(app.config["MAX_SSE_STREAMS"]) + int(app.config["MAX_MJPEG_STREAMS"]) + 8
-    return waitress.create_server(
-        app, host=host, port=port, threads=threads, ident="seapose",
-        outbuf_high_watermark=2 * 1024 * 1024, channel_timeout=60, connection_limit=200,
-        clear_untrusted_proxy_headers=True,
+    limits = server_limits(app)
+    server = create_guarded_server(
+        app, host=host, port=port, threads=threads, limits=limits, ident="seapose",
+        outbuf_high_watermark=256 * 1024, clear_untrusted_proxy_headers=True,
     )
+    app.extensions["seapose.httpd"] = server
+    log.info("HTTP limits: %s", limits.to_dict())
+    return server
