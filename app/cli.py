@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "install-service": "app.commands.install_service",
     "tags": "app.commands.tags",
     "import": "app.commands.import_footage",
+    "survey": "app.commands.survey",
 }
 
 

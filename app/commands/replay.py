@@ -1,5 +1,5 @@
-"""`seapose replay FILE.mcap [--out-tum FILE] [--out-tum-tags FILE] [--report DIR]`: the pipeline over a
-recording, headless; a recording without ``/imu`` runs vision-only and says so."""
+"""`seapose replay FILE.mcap [--out-tum FILE] [--out-tum-tags FILE] [--report DIR] [--tagmap FILE]`: the
+pipeline over a recording, headless; a recording without ``/imu`` runs vision-only and says so."""
 
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ def add_arguments(p) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
                         "config dir; the calibration and tag map are the recording's)")
+    p.add_argument("--tagmap", type=Path, default=None, metavar="FILE.json",
+                   help="use this tag map instead of the recording's /tagmap (e.g. one from seapose survey)")
     p.add_argument("--speed", type=float, default=None,
                    help="pace the replay (1.0 = real time); default: as fast as possible")
 
@@ -41,6 +43,16 @@ def run(args) -> int:
     except ConfigError as exc:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
+    tagmap = None
+    if args.tagmap is not None:
+        from calibration_store.schema import SchemaError, TagMap
+
+        try:
+            tagmap = TagMap.from_dict(json.loads(args.tagmap.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:  # SchemaError and JSONDecodeError are ValueErrors
+            where = "" if isinstance(exc, SchemaError | OSError) else " (not JSON)"
+            print(f"seapose replay: --tagmap {args.tagmap}{where}: {exc}", file=sys.stderr)
+            return 2
     try:
         rig = ReplayRig(args.file, speed=args.speed)
     except (RecordingError, ValueError) as exc:
@@ -50,10 +62,10 @@ def run(args) -> int:
         print(f"seapose replay: cannot read {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     warnings = []
-    problem = family_problem(cfg, rig.tagmap, "the recording")
+    problem = family_problem(cfg, tagmap or rig.tagmap, "--tagmap" if tagmap else "the recording")
     if problem is not None:
         # the recording's tag map is what its tags are: replay it with that family
-        warnings.append(problem + "; replayed with the recording's")
+        warnings.append(problem + "; replayed with that map's")
         log.warning("%s", warnings[-1])
         options = replace(options, family=None)
     if rig.recording.count(TOPIC_IMU) == 0:
@@ -70,12 +82,13 @@ def run(args) -> int:
         print(f"seapose replay: cannot write {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
-        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report)
+        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report, tagmap=tagmap)
     finally:
         rig.close()
         rig.recording.close()
     summary = dict(result.summary)
     summary["file"] = args.file
+    summary["tagmap"] = str(args.tagmap) if args.tagmap is not None else "recording"
     summary["truncated"] = rig.recording.truncated
     summary["warnings"] = warnings + list(rig.warnings)
     if summary.get("imu") == "none":

@@ -25,5 +25,5 @@ def test_family_setting_against_the_tag_map(tmp_path, capsys):
     cfg.write_text('[tags]\nfamily = "tag25h9"\n')
     assert main(["replay", str(out), "--config", str(cfg)]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert any("replayed with the recording's" in w for w in s["warnings"])
+    assert any("replayed with that map's" in w for w in s["warnings"])
     assert s["frames_with_pose"] >= 0.9 * s["frames"]
