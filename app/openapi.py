@@ -142,7 +142,7 @@ def _paths() -> dict:
             params=[_ENTRY_ID], codes=(404, 409, 503))},
         "/api/v1/wizards/imu": {"get": operation(
             "BNO055 wizard state: steps, levels and history, faces done, attitude, warnings",
-            tag="imu wizard", op_id="getImuWizard", auth=True, codes=(503,))},
+            tag="imu wizard", op_id="getImuWizard", codes=(503,))},
         "/api/v1/wizards/imu/start": {"post": operation("Start the wizard over", tag="imu wizard",
                                                   op_id="startImuWizard", auth=True, codes=(503,))},
         "/api/v1/wizards/imu/straighten": {"post": operation(

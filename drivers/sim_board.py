@@ -416,3 +416,127 @@ class SimBoardRig:
     def close(self) -> None:
         self._closed.set()
         self.source.close()
+
+
+# Where the operator can hold the board, as fractions of the image (u, v) of its centre.
+PLACES = {"centre": (0.5, 0.5), "top-left": (0.1, 0.1), "top": (0.5, 0.1), "top-right": (0.9, 0.1),
+          "left": (0.1, 0.5), "right": (0.9, 0.5), "bottom-left": (0.1, 0.9), "bottom": (0.5, 0.9),
+          "bottom-right": (0.9, 0.9)}
+# Tilts (tilt_x, tilt_y) in degrees; "up" leans the board's top edge away from the camera.
+TILTS = {"flat": (0.0, 0.0), "up": (40.0, 0.0), "down": (-40.0, 0.0), "left": (0.0, -40.0),
+         "right": (0.0, 40.0)}
+# Distances as multiples of the distance at which the board fills ~80 % of the image width.
+DISTANCES = {"near": 1.0, "mid": 1.6, "far": 2.4}
+
+
+class BoardScene:
+    """A checkerboard the simulated rig's camera shows instead of its scene, moved by the operator.
+
+    The camera wizard switches it on (``enter``) while it runs on a simulated rig; each
+    ``move`` (a place in the image, a tilt and a distance, as an operator would hold the
+    board) sends the board there over ``move_frames`` frames, where it then stays still,
+    so the wizard sees motion, then a still view to judge. A pose that would put part of
+    the board out of the image is backed off until all of it is in view.
+
+    Parameters
+    ----------
+    camera : CameraCalibration
+        The simulated camera's true intrinsics (the rig's), which the wizard should find.
+    seed : int
+        Seeds the sensor noise and the small hand jitter of each pose.
+    move_frames : int
+        Frames the board takes to reach a new pose.
+    """
+
+    def __init__(self, camera: CameraCalibration, *, seed: int = 0, move_frames: int = 8):
+        self.camera = camera
+        self.seed = int(seed)
+        self.move_frames = int(move_frames)
+        self._lock = threading.Lock()
+        self._rng = np.random.default_rng([self.seed, 0xB0A2D])
+        self._cam: SimBoardCamera | None = None
+        self._board: BoardSpec | None = None
+        self._from: Pose | None = None
+        self._to: Pose | None = None
+        self._k = 0
+        self._pose_name = ""
+        self._moves = 0
+
+    @property
+    def active(self) -> bool:
+        return self._cam is not None
+
+    def enter(self, board: BoardSpec | None = None) -> None:
+        """Show ``board`` (default: the 10x7, 25 mm checkerboard) at the image centre."""
+        board = board or BoardSpec()
+        cam = SimBoardCamera(board, self.camera, script=[ScriptStep(Pose.identity())], realtime=False,
+                             seed=self.seed)
+        with self._lock:
+            self._cam, self._board = cam, board
+            self._from = self._to = None
+            self._moves = 0
+        self.move("centre", "flat", "mid")
+        log.info("simulated board scene on: %s", board.to_dict())
+
+    def leave(self) -> None:
+        """Back to the rig's own scene."""
+        with self._lock:
+            was = self._cam is not None
+            self._cam = None
+        if was:
+            log.info("simulated board scene off")
+
+    def move(self, place: str = "centre", tilt: str = "flat", distance: str = "mid") -> dict:
+        """Send the board to ``place`` (``PLACES``), tilted ``tilt`` (``TILTS``), at ``distance``
+        (``DISTANCES``). Raises ValueError on an unknown name or when the scene is off."""
+        if place not in PLACES:
+            raise ValueError(f"place must be one of {', '.join(PLACES)}, got {place!r}")
+        if tilt not in TILTS:
+            raise ValueError(f"tilt must be one of {', '.join(TILTS)}, got {tilt!r}")
+        if distance not in DISTANCES:
+            raise ValueError(f"distance must be one of {', '.join(DISTANCES)}, got {distance!r}")
+        with self._lock:
+            if self._cam is None:
+                raise ValueError("the simulated board is not shown (start the camera wizard first)")
+            board = self._board
+            w, h = self.camera.image_size
+            span = max(board.cols + 1, board.rows + 1) * board.square_m
+            d_fill = self.camera.fx * span / (0.8 * w)
+            fu, fv = PLACES[place]
+            tx, ty = TILTS[tilt]
+            j = self._rng.normal(0.0, 2.0, 3)  # a hand never holds the same angle twice
+            T = _fit(board, self.camera, fu * w, fv * h, DISTANCES[distance] * d_fill, tx + j[0], ty + j[1],
+                     j[2])
+            if T is None:
+                raise ValueError(f"the board cannot be shown whole at {place}, {tilt}, {distance}")
+            self._from = self._current() if self._to is not None else T
+            self._to = T
+            self._k = 0
+            self._pose_name = f"{place}, {tilt}, {distance}"
+            self._moves += 1
+            return self._status_locked()
+
+    def _current(self) -> Pose:
+        if self._from is None or self._k >= self.move_frames:
+            return self._to
+        return _interpolate(self._from, self._to, self._k / self.move_frames)
+
+    def next_image(self) -> np.ndarray | None:
+        """The next frame of the board (advancing its motion by one frame); None when off."""
+        with self._lock:
+            cam = self._cam
+            if cam is None or self._to is None:
+                return None
+            self._k = min(self._k + 1, self.move_frames)
+            T = self._current()
+        return cam.render(T)
+
+    def _status_locked(self) -> dict:
+        board = None if self._board is None else self._board.to_dict()
+        return {"active": self._cam is not None, "board": board,
+                "pose": self._pose_name, "moving": self._k < self.move_frames, "moves": self._moves,
+                "places": list(PLACES), "tilts": list(TILTS), "distances": list(DISTANCES)}
+
+    def status(self) -> dict:
+        with self._lock:
+            return self._status_locked()

@@ -18,6 +18,7 @@ from dataclasses import replace
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
+from drivers.sim.gestures import GESTURES, Gesture, duration_s
 from drivers.sources import Event, Frame, ImuSample
 
 log = logging.getLogger(__name__)
@@ -36,13 +37,28 @@ def _imu_model_of(sim) -> Callable[[int], ImuSample]:
 
 class _SimImuMotion:
     """``mono_ns -> ImuSample`` from a SimRig IMU model; ``offset_ns`` (sim - monotonic) is set
-    once the simulated rig's clock is known."""
+    once the simulated rig's clock is known. While a hand motion of the IMU wizard runs
+    (``gesture = [name, t0_mono_ns]``, settable from another process as JSON), the chip
+    senses that instead of the simulated dive; ``gesture = None`` goes back to the dive."""
 
     def __init__(self, model: Callable[[int], ImuSample]):
         self.model = model
         self.offset_ns = 0
+        self._gesture: Gesture | None = None
+
+    @property
+    def gesture(self) -> list | None:
+        g = self._gesture
+        return None if g is None else [g.name, g.t0_ns]
+
+    @gesture.setter
+    def gesture(self, value: list | None) -> None:
+        self._gesture = None if value is None else Gesture(str(value[0]), int(value[1]))
 
     def __call__(self, mono_ns: int) -> ImuSample:
+        g = self._gesture
+        if g is not None:
+            return g.sample(int(mono_ns))
         return self.model(int(mono_ns) + int(self.offset_ns))
 
 
@@ -74,6 +90,9 @@ class SimUartRig:
         Fault switches for the emulator (``.emulator.faults`` afterwards).
     sim_rig : Rig or None
         A prepared simulated rig (tests); it must expose ``imu_model.sample(t_ns)``.
+    self_calibrate : bool
+        The emulated chip calibrates itself from the motions it senses (levels 0 at power-on;
+        ``Bno055Emulator(self_calibrate=True)``); False: it reports the simulated IMU's levels.
     isolated : bool or None
         Run the emulator in its own process (``EmulatorProcess``), as the chip is its own
         hardware and the server's threads would otherwise starve it. None: isolated unless a
@@ -88,7 +107,7 @@ class SimUartRig:
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
-                 isolated: bool | None = None):
+                 isolated: bool | None = None, self_calibrate: bool = True):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -113,7 +132,10 @@ class SimUartRig:
         self.dropped = 0
         imu_cal = self.calibration.imu
         emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed,
-                  "mount_axis": (imu_cal.axis_config, imu_cal.axis_sign)}
+                  "mount_axis": (imu_cal.axis_config, imu_cal.axis_sign), "self_calibrate": self_calibrate}
+        self._isolated = isolated
+        self._gesture: tuple[str, int] | None = None
+        self._local_motion = _SimImuMotion(lambda mono_ns: self._model(self._sim_ns(mono_ns)))
         # the emulator first (its process takes a while to start), then the simulation, whose
         # first event fixes the clock offset; the chip samples no motion before the host opens it
         try:
@@ -122,7 +144,7 @@ class SimUartRig:
                 self.emulator = EmulatorProcess("drivers.sim_uart:sim_imu_motion", [scenario, seed, cal],
                                                 **emu_kw)
             else:
-                self.emulator = Bno055Emulator(self._motion, **emu_kw).start()
+                self.emulator = Bno055Emulator(self._local_motion, **emu_kw).start()
         except BaseException:
             self._sim.close()
             raise
@@ -139,10 +161,6 @@ class SimUartRig:
     # ------------------------------------------------------------------ clocks
     def _sim_ns(self, mono_ns: int) -> int:
         return mono_ns + (self._offset_ns or 0)
-
-    def _motion(self, mono_ns: int) -> ImuSample:
-        """What the emulated chip senses at monotonic ``mono_ns``: the sim's IMU model then."""
-        return self._model(self._sim_ns(mono_ns))
 
     # ------------------------------------------------------------------ pumps
     def _put(self, ev) -> None:
@@ -182,6 +200,35 @@ class SimUartRig:
                 continue
             if s is not None:
                 self._put(replace(s, t_ns=self._sim_ns(s.t_ns)))
+
+    # ------------------------------------------------------------------ the IMU wizard's motions
+    def set_gesture(self, name: str | None) -> dict:
+        """Make the emulated chip sense a hand motion (``drivers.sim.gestures.GESTURES``) from now,
+        or the simulated dive again (None). Raises ValueError on an unknown name."""
+        if name is not None and name not in GESTURES:
+            raise ValueError(f"motion must be one of {', '.join(GESTURES)} or none (the dive), got {name!r}")
+        value = None if name is None else [name, time.monotonic_ns()]
+        if self._isolated:
+            self.emulator.set_motion_attr("gesture", value)
+        else:
+            self._local_motion.gesture = value
+        self._gesture = None if value is None else (value[0], value[1])
+        log.info("sim-uart: the IMU now senses %s", name or "the simulated dive")
+        return self.gesture_status()
+
+    def gesture_status(self) -> dict:
+        """The hand motion the chip senses (None: the dive), seconds into it, and its length."""
+        g = self._gesture
+        if g is None:
+            return {"gesture": None, "t_s": None, "duration_s": None, "gestures": list(GESTURES)}
+        d = duration_s(g[0])
+        return {"gesture": g[0], "t_s": round((time.monotonic_ns() - g[1]) * 1e-9, 1),
+                "duration_s": None if d == float("inf") else d, "gestures": list(GESTURES)}
+
+    @property
+    def board_scene(self):
+        """The simulated rig's checkerboard scene (for the camera wizard), or None."""
+        return getattr(self._sim, "board_scene", None)
 
     # ------------------------------------------------------------------ Rig
     def events(self) -> Iterator[Event]:

@@ -21,6 +21,7 @@ from app.openapi import operation
 from app.streams import _clean, jpeg_response, mjpeg_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
+from drivers.sim_board import DISTANCES, PLACES, TILTS
 from fusion.camera_calibration import BoardSpec
 
 log = logging.getLogger(__name__)
@@ -128,6 +129,20 @@ def wizard_cancel():
     return _state(_act(_wizard().cancel))
 
 
+@bp.post("/sim/move")
+@require_token
+def wizard_sim_move():
+    """Simulation only: hold the simulated board at a place of the image, tilted, at a distance."""
+    body = _body()
+    args = []
+    for key, default in (("place", "centre"), ("tilt", "flat"), ("distance", "mid")):
+        v = body.get(key, default)
+        if not isinstance(v, str):
+            abort(400, description=f"{key} must be a string")
+        args.append(v)
+    return _state(_act(_wizard().move_board, *args))
+
+
 @bp.get("/samples/<int:sample_id>.jpg")
 def sample_jpg(sample_id: int):
     jpg = _wizard().sample_thumbnail(sample_id)
@@ -227,6 +242,14 @@ OPENAPI_PATHS = {
         "acceptCameraWizard", auth=True, codes=(409, 503))},
     "/api/v1/wizards/camera/cancel": {"post": _doc("Abandon the session; calibration unchanged",
                                                    "cancelCameraWizard", auth=True)},
+    "/api/v1/wizards/camera/sim/move": {"post": _doc(
+        "Simulated rigs: hold the simulated checkerboard at a place, tilt and distance", "moveSimulatedBoard",
+        auth=True, codes=(400, 404, 409), body={"type": "object", "additionalProperties": False,
+                                                "properties": {
+            "place": {"type": "string", "enum": list(PLACES)},
+            "tilt": {"type": "string", "enum": list(TILTS),
+                     "description": "which edge leans away from the camera (about 40 degrees)"},
+            "distance": {"type": "string", "enum": list(DISTANCES)}}})},
     "/api/v1/wizards/camera/samples/{sample_id}.jpg": {"get": _doc(
         "Thumbnail of a kept sample", "getCameraWizardSample", ok=_JPEG, codes=(404,),
         params=[{"name": "sample_id", "in": "path", "required": True, "schema": {"type": "integer"}}])},

@@ -1,15 +1,17 @@
-"""``/api/v1/wizards/imu/...``: the BNO055 calibration wizard (every route needs the token)."""
+"""``/api/v1/wizards/imu/...``: the BNO055 calibration wizard (reads are open; actions need the token)."""
 
 from __future__ import annotations
 
 import logging
 
-from flask import Blueprint, abort, current_app, jsonify
+from flask import Blueprint, abort, current_app, jsonify, request
 
 from app.api import get_runtime
 from app.auth import require_token
+from app.openapi import operation
 from app.streams import _clean
 from app.wizards.imu import ImuWizard, WizardError, WizardPoller
+from drivers.sim.gestures import GESTURES
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +48,6 @@ def _act(fn):
 
 
 @bp.get("")
-@require_token
 def wizard_state():
     wiz, _ = _wizard()
     return jsonify(_clean(wiz.state()))
@@ -81,3 +82,26 @@ def wizard_save():
 def wizard_load():
     wiz, _ = _wizard()
     return jsonify(_clean(_act(wiz.load)))
+
+
+@bp.post("/sim/motion")
+@require_token
+def wizard_sim_motion():
+    """Simulation: the emulated BNO055 senses a hand motion (still, figure8, faces) or the dive again."""
+    wiz, _ = _wizard()
+    body = request.get_json(silent=True)
+    motion = body.get("motion") if isinstance(body, dict) else None
+    if not isinstance(motion, str):
+        abort(400, description="send {\"motion\": \"still\" | \"figure8\" | \"faces\" | \"dive\"}")
+    return jsonify(_clean(_act(lambda: wiz.move(motion))))
+
+
+# -- OpenAPI (picked up by app.openapi.build_document) ----------------------------------------
+OPENAPI_PATHS = {
+    "/api/v1/wizards/imu/sim/motion": {"post": operation(
+        "Simulated rigs: the emulated BNO055 senses a hand motion (still, figure8, faces) or the dive again",
+        tag="imu wizard", op_id="simulateImuMotion", auth=True, codes=(400, 409, 503),
+        body={"required": True, "content": {"application/json": {"schema": {
+            "type": "object", "required": ["motion"], "additionalProperties": False,
+            "properties": {"motion": {"type": "string", "enum": [*GESTURES, "dive"]}}}}}})},
+}

@@ -175,6 +175,9 @@ class CameraWizard:
             self._result, self._result_ids, self._error, self._saved = None, [], None, None
             self._undistort_maps = None
             self._state = "collecting"
+            scene = self._scene()
+            if scene is not None:  # a simulated rig: show it the board the session asks for
+                scene.enter(self._board)
             log.info("camera wizard started: %s", self._board.to_dict())
             if worker:
                 self._start_worker()
@@ -201,10 +204,36 @@ class CameraWizard:
             self._result = None
             log.info("camera wizard cancelled (calibration unchanged)")
         self._stop_worker()
+        self._leave_scene()
         return self.status()
 
     def close(self) -> None:
         self._stop_worker()
+        self._leave_scene()
+
+    # -- the simulated board (simulated rigs only) -------------------------------------------
+    def _scene(self):
+        """The rig's simulated checkerboard (``drivers.sim_board.BoardScene``), or None on hardware."""
+        return getattr(getattr(self.runtime, "rig", None), "board_scene", None)
+
+    def _leave_scene(self) -> None:
+        scene = self._scene()
+        if scene is not None:
+            scene.leave()
+
+    def move_board(self, place: str, tilt: str, distance: str) -> dict:
+        """Simulation: hold the simulated board at ``place``, tilted ``tilt``, at ``distance``."""
+        scene = self._scene()
+        if scene is None:
+            raise WizardError("this source has no simulated board: show a real one to the camera", 404)
+        with self._lock:
+            if self._state != "collecting":
+                raise WizardError(f"the board is shown only while collecting views, state is {self._state!r}")
+        try:
+            scene.move(place, tilt, distance)
+        except ValueError as exc:
+            raise WizardError(str(exc), 400) from None
+        return self.status()
 
     def _start_worker(self) -> None:
         if self._worker is not None and self._worker.is_alive():
@@ -343,6 +372,7 @@ class CameraWizard:
                 "result": None if self._result is None else self._result_dict(),
                 "saved": self._saved,
                 "error": self._error,
+                "simulated_board": None if self._scene() is None else self._scene().status(),
                 "options": {"max_edge_width_px": self.options.max_edge_width_px,
                             "max_motion_px": self.options.max_motion_px,
                             "novelty_l1": self.options.novelty_l1},
@@ -476,5 +506,6 @@ class CameraWizard:
             self._saved = {"path": None if path is None else str(path), "saved_at": new.saved_at,
                            "persisted": path is not None}
             self._state = "accepted"
+            self._leave_scene()
             log.info("camera wizard: accepted (rms %.3f px) -> %s", r.rms_px, path or "memory only")
             return self.status()

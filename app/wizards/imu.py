@@ -196,7 +196,27 @@ class ImuWizard:
                 "last_saved": self.last_saved,
                 "last_loaded": self.last_loaded,
                 "warning": POWER_WARNING,
+                "simulated_motion": self._gesture_status(),
             }
+
+    # -- the simulated hand motions (simulated rigs with an emulated chip only) ---------------
+    def _rig(self):
+        return getattr(self.runtime, "rig", None)
+
+    def _gesture_status(self) -> dict | None:
+        fn = getattr(self._rig(), "gesture_status", None)
+        return fn() if callable(fn) else None
+
+    def move(self, motion: str) -> dict:
+        """Simulation: the emulated chip senses a hand motion (``still``, ``figure8``, ``faces``)
+        from now on, or the simulated dive again (``dive``)."""
+        fn = getattr(self._rig(), "set_gesture", None)
+        if not callable(fn):
+            raise WizardError("this source is not simulated: move the real rig by hand")
+        try:
+            return fn(None if motion == "dive" else motion)
+        except ValueError as exc:
+            raise WizardError(str(exc)) from None
 
     # -- actions ---------------------------------------------------------------------------
     def straighten(self) -> list[float]:

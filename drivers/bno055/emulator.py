@@ -42,12 +42,13 @@ import threading
 import time
 import tty
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from calibration_store.schema import axis_map_problem
 from drivers.bno055 import registers as reg
+from drivers.bno055.chip_calibration import ChipCalibration
 from drivers.sources import CalibLevels, ImuSample
 from fusion.geometry import quat_to_rotmat, rotmat_to_quat
 
@@ -135,13 +136,19 @@ class Bno055Emulator:
         How long the self test runs (SYS_STATUS 4).
     st_result : int
         ST_RESULT after a self test or boot (0x0F: all passed).
+    self_calibrate : bool
+        CALIB_STAT comes from the chip's own calibration progress (``ChipCalibration``: 0 at
+        power-on, rising with the motions made; learnt offsets appear once all are at 3)
+        instead of ``motion``'s levels; ``autocal_s`` is then unused.
     """
 
     def __init__(self, motion: Motion | None = None, *, baudrate: int = reg.UART_BAUD,
                  faults: Faults | None = None, seed: int = 0, boot_s: float = reg.POWER_ON_S,
                  latency_s: float = 0.0003, mount_axis: tuple[int, int] = (0x24, 0x00),
                  rx_burst_limit: int | None = None, autocal_s: float | None = 2.0,
-                 clk_switch_s: float = 0.03, self_test_s: float = 0.1, st_result: int = 0x0F):
+                 clk_switch_s: float = 0.03, self_test_s: float = 0.1, st_result: int = 0x0F,
+                 self_calibrate: bool = False):
+        self.chip_cal = ChipCalibration() if self_calibrate else None
         self.motion: Motion = motion if motion is not None else static_motion(seed)
         self.baudrate = int(baudrate)
         self.faults = faults if faults is not None else Faults()
@@ -273,6 +280,8 @@ class Bno055Emulator:
         self._epoch_cache: tuple[int, bytes] | None = None
         self._boot_until = time.monotonic() + self.boot_s
         self.stats["resets"] = self.stats.get("resets", 0) + 1
+        if getattr(self, "chip_cal", None) is not None:
+            self.chip_cal.reset()  # the chip forgets its calibration at power-off
 
     def _open_pty(self) -> None:
         master, slave = os.openpty()
@@ -436,7 +445,7 @@ class Bno055Emulator:
             if mode in reg.FUSION_MODES:
                 self._fusion_t0 = t_switch
                 block = self.p0[reg.ACC_OFFSET_X_LSB:reg.ACC_OFFSET_X_LSB + reg.N_OFFSETS]
-                learn = not any(block) and self.autocal_s is not None
+                learn = not any(block) and self.autocal_s is not None and self.chip_cal is None
                 self._autocal_at = t_switch + self.autocal_s if learn else None
             else:
                 self._autocal_at = None
@@ -483,7 +492,13 @@ class Bno055Emulator:
         epoch = self._epoch(now)
         if self._epoch_cache is None or self._epoch_cache[0] != epoch:
             t_ns = int((self._fusion_t0 + epoch / reg.FUSION_RATE_HZ) * 1e9)
-            self._epoch_cache = (epoch, self._encode(self.motion(t_ns)))
+            s = self.motion(t_ns)
+            if self.chip_cal is not None:
+                s = replace(s, calib=self.chip_cal.update(t_ns * 1e-9, s.accel, s.gyro, s.mag))
+                a = reg.ACC_OFFSET_X_LSB
+                if self.chip_cal.complete and not any(self.p0[a:a + reg.N_OFFSETS]):
+                    self.p0[a:a + reg.N_OFFSETS] = self.learned_offsets
+            self._epoch_cache = (epoch, self._encode(s))
         p[reg.ACC_DATA_X_LSB:reg.CALIB_STAT + 1] = self._epoch_cache[1]
 
     def _encode(self, s: ImuSample) -> bytes:
@@ -575,6 +590,9 @@ class Bno055Emulator:
             img[a] = v
         if page == 0:
             self._range_check(block_before)
+            block = bytes(self.p0[reg.ACC_OFFSET_X_LSB:reg.ACC_OFFSET_X_LSB + reg.N_OFFSETS])
+            if self.chip_cal is not None and block != block_before and any(block):
+                self.chip_cal.restored()
         return reg.STATUS_WRITE_SUCCESS
 
     def _range_check(self, before: bytes) -> None:

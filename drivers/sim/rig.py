@@ -26,6 +26,7 @@ from calibration_store.schema import Calibration, TagMap
 from drivers.sim.imu_model import ImuModel, ImuNoiseParams
 from drivers.sim.render import render_planes
 from drivers.sim.scenarios import Scenario, get_scenario
+from drivers.sim_board import BoardScene
 from drivers.sources import Event, Frame, RateMeter
 from fusion.geometry import Pose
 
@@ -112,6 +113,8 @@ class SimRig:
         self._frame_rate = RateMeter()
         self._imu_rate = RateMeter()
         self._lock = threading.Lock()
+        # the camera wizard's simulated checkerboard, shown instead of the scene while it is on
+        self.board_scene = BoardScene(self.calibration.camera, seed=self.seed)
         log.info("sim rig: scenario %s seed %d, %s, %.0f fps, %.0f Hz IMU, water %s", self.scenario.name,
                  self.seed, "real time" if realtime else "as fast as possible", self.fps, self.imu_hz,
                  "on" if self.water else "off")
@@ -195,7 +198,11 @@ class SimRig:
     def _make_frame(self, seq: int, t_exp_ns: int, offset_ns: int) -> Frame:
         T_true = self.ground_truth(t_exp_ns)
         c = time.perf_counter()
-        image = self.render(T_true, np.random.default_rng([self.seed, 0xF4A3E, seq]))
+        image = self.board_scene.next_image()
+        if image is None:
+            image = self.render(T_true, np.random.default_rng([self.seed, 0xF4A3E, seq]))
+        else:
+            T_true = None  # the board is not the scene: no ground truth for this frame
         ms = (time.perf_counter() - c) * 1e3
         with self._lock:
             self._frames += 1

@@ -147,6 +147,45 @@ const CW = (() => {
     }
   }
 
+  // The simulated rig's board: a pad of places, tilts and distances (shown only in simulation).
+  const simPose = { place: "centre", tilt: "flat", distance: "mid" };
+  let simBuilt = false;
+
+  function simButtons(boxId, key, names) {
+    const box = $(boxId);
+    box.innerHTML = "";
+    for (const n of names) {
+      const b = document.createElement("button");
+      b.textContent = n; b.dataset.sim = key; b.dataset.value = n;
+      b.id = `sim-${key}-${n}`;
+      b.onclick = async () => {
+        const before = simPose[key];
+        simPose[key] = n;
+        if (!(await act("POST", "/sim/move", simPose))) simPose[key] = before;
+      };
+      box.appendChild(b);
+    }
+  }
+
+  function simPanel(st) {
+    const sb = st.simulated_board;
+    $("sim-panel").classList.toggle("hidden", !sb);
+    if (!sb) return;
+    if (!simBuilt) {
+      simButtons("sim-places", "place", sb.places);
+      simButtons("sim-tilts", "tilt", sb.tilts);
+      simButtons("sim-distances", "distance", sb.distances);
+      simBuilt = true;
+    }
+    const collecting = st.state === "collecting" && sb.active;
+    for (const b of document.querySelectorAll("#sim-panel button")) {
+      b.disabled = !collecting;
+      b.classList.toggle("on", simPose[b.dataset.sim] === b.dataset.value);
+    }
+    $("sim-pose").textContent = !sb.active ? "Press Start to show the board." :
+      `Now: ${sb.pose}${sb.moving ? " (moving)" : " (still)"}.`;
+  }
+
   function render(st) {
     if (!st) return;
     last = st;
@@ -177,6 +216,7 @@ const CW = (() => {
     $("force-btn").disabled = !(collecting && st.n_samples >= 4);
     $("accept-btn").disabled = st.state !== "result";
     thumbs(st.samples);
+    simPanel(st);
     result(st.state === "result" ? st.result : null);
     if (st.error) say(st.error, "bad");
     streams(st.state);
@@ -194,7 +234,10 @@ const CW = (() => {
   function init() {
     Seapose.init();
     $("board-kind").onchange = () => $("dict-label").classList.toggle("hidden", $("board-kind").value !== "charuco");
-    $("start-btn").onclick = () => act("POST", "/start", { board: boardFromForm() });
+    $("start-btn").onclick = () => {
+      Object.assign(simPose, { place: "centre", tilt: "flat", distance: "mid" });
+      return act("POST", "/start", { board: boardFromForm() });
+    };
     $("calibrate-btn").onclick = async () => { say("calibrating…", "muted"); await act("POST", "/calibrate", {}); };
     $("force-btn").onclick = async () => { say("calibrating…", "muted"); await act("POST", "/calibrate", { force: true }); };
     $("drop-outliers-btn").onclick = () => {
