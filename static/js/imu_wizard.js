@@ -1,4 +1,4 @@
-// The BNO055 wizard page: polls /api/v1/wizards/imu (token needed), draws the rig turning with the sensor.
+// The BNO055 wizard page: polls /api/v1/wizards/imu (open to read; actions ask for the token), draws the rig.
 "use strict";
 (function () {
   const $ = (id) => document.getElementById(id);
@@ -97,6 +97,18 @@
     $("straight-note").classList.toggle("hidden", !st.straightened);
     if (st.display_quat_wxyz) $("rpy").textContent = S.quatToRpyDeg(st.display_quat_wxyz).map((v) => v.toFixed(1)).join(" / ");
     $("power-warning").textContent = "Warning: " + st.warning;
+    const sim = st.simulated_motion;
+    $("sim-panel").classList.toggle("hidden", !sim);
+    if (sim) {
+      const names = { still: "holding still", figure8: "figure-eights", faces: "six faces" };
+      for (const b of document.querySelectorAll("#sim-panel button")) {
+        b.classList.toggle("on", (sim.gesture || "dive") === b.dataset.motion);
+      }
+      $("sim-now").textContent = !sim.gesture ? "The sensor follows the simulated dive." :
+        `Now: ${names[sim.gesture]}, ${S.fmt(sim.t_s, 0)} s` +
+        (sim.duration_s && sim.t_s >= sim.duration_s ? " (done: resting still)" :
+          sim.duration_s ? ` of ${S.fmt(sim.duration_s, 0)} s` : "");
+    }
     $("btn-save").disabled = !st.device;
     $("btn-load").disabled = !st.device || !st.saved_offsets;
   }
@@ -119,7 +131,13 @@
     $("btn-save").onclick = () => act("save", (r) => `Saved ${r.offsets.length} offsets (levels sys ${r.levels.sys}, ` +
       `gyro ${r.levels.gyro}, accel ${r.levels.accel}, mag ${r.levels.mag}) at ${r.saved_at}.`);
     $("btn-load").onclick = () => act("load", (r) => `Loaded the offsets saved at ${r.saved_at} into the sensor.`);
-    if (S.info.auth && !S.token()) await S.askToken("The wizard needs the API token.");
+    for (const b of document.querySelectorAll("#sim-panel button")) {
+      b.onclick = async () => {
+        try { await S.api("POST", "/api/v1/wizards/imu/sim/motion", { motion: b.dataset.motion }); }
+        catch (e) { $("action-msg").textContent = e.message; $("action-msg").className = "bad"; }
+        poll();
+      };
+    }
     poll();
     setInterval(poll, 300);
   }

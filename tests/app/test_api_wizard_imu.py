@@ -102,7 +102,9 @@ def test_wizard_walks_its_steps_against_the_emulated_bno055_and_saves(emulated):
 
     url, rt, emu, motion, store = emulated
     auth = {"Authorization": f"Bearer {TOKEN}"}
-    assert requests.get(url + "/api/v1/wizards/imu", timeout=5).status_code == 401
+    # reading is open (DESIGN.md: read endpoints need no token); acting is not
+    assert requests.get(url + "/api/v1/wizards/imu", timeout=5).status_code == 200
+    assert requests.post(url + "/api/v1/wizards/imu/start", timeout=5).status_code == 401
     t_end = time.monotonic() + 15
     while rt.snapshot().get("imu") is None and time.monotonic() < t_end:
         time.sleep(0.05)
