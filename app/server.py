@@ -36,7 +36,7 @@ DEFAULTS: dict = {
 # Blueprints of this package, then optional ones other parts provide (registered when importable).
 _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream", "app.api.camera",
                "app.api.calibration", "app.api.wizard_imu", "app.api.docs")
-_OPTIONAL_BLUEPRINTS = ("app.api.recordings", "app.api.wizard_camera")
+_OPTIONAL_BLUEPRINTS = ("app.api.recordings", "app.api.recording_files", "app.api.wizard_camera")
 
 
 def create_app(config: dict | None = None, runtime=None) -> Flask:

@@ -12,7 +12,8 @@ log = logging.getLogger(__name__)
 
 bp = Blueprint("docs", __name__)
 
-OPTIONAL_MODULES = ("app.api.recordings", "app.api.wizard_camera", "app.api.wizard_imu")
+OPTIONAL_MODULES = ("app.api.recordings", "app.api.recording_files", "app.api.wizard_camera",
+                    "app.api.wizard_imu")
 
 
 @bp.get("/api/v1/openapi.json")

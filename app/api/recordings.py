@@ -126,7 +126,8 @@ def list_recordings():
                 items.append({"name": p.name, "bytes": current.get("bytes"),
                               "duration_s": current.get("duration_s"),
                               "channels": current.get("messages", {}), "complete": False,
-                              "recording": True, "error": None})
+                              "recording": True, "error": None,
+                              "started_at": _iso(current.get("started_at"))})
                 continue
             try:
                 info = describe_recording(p)
@@ -134,8 +135,23 @@ def list_recordings():
                 info = {"name": p.name, "bytes": None, "duration_s": None, "channels": {},
                         "complete": False, "error": str(exc)}
             info["recording"] = False
+            info["started_at"] = _started_at(p, info)
             items.append(info)
     return jsonify({"recordings": items, "current": current})
+
+
+def _iso(t: float | None) -> str | None:
+    return None if t is None else datetime.fromtimestamp(float(t), UTC).isoformat(timespec="seconds")
+
+
+def _started_at(path: Path, info: dict) -> str | None:
+    """When a finished recording started (UTC ISO 8601): its file's last write less its duration
+    (MCAP times are the sensors' monotonic clock, not the wall clock)."""
+    try:
+        end = path.stat().st_mtime
+    except OSError:
+        return None
+    return _iso(end - float(info.get("duration_s") or 0.0))
 
 
 @bp.get("/<name>")
@@ -144,6 +160,8 @@ def download_recording(name: str):
     if not NAME_RE.match(name) or ".." in name:
         abort(400, description="bad recording name")
     folder = recordings_dir().resolve()
+    if (folder / name).is_symlink():  # never followed, wherever it points
+        abort(404, description=f"no recording named {name!r}")
     path = (folder / name).resolve()
     if path.parent != folder or not path.is_file() or path.suffix != ".mcap":
         abort(404, description=f"no recording named {name!r}")

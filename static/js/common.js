@@ -7,6 +7,7 @@ const SITE_NAV = [
   ["/static/imu_wizard.html", "IMU wizard"],
   ["/static/camera_wizard.html", "Camera wizard"],
   ["/static/calibration.html", "Calibration"],
+  ["/static/recordings.html", "Recordings"],
   ["/docs", "API"],
 ];
 const TOKEN_DIALOG = `<form method="dialog">
