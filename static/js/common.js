@@ -112,6 +112,27 @@ const Seapose = {
     if (tb) tb.onclick = () => this.askToken("Paste the API token from the server's log.");
     return this.info;
   },
+  // The estimator's state for the pill: DESIGN.md's names (initializing, tracking, coasting, lost,
+  // vision_only), and the names older servers report (uninitialized, dead_reckoning) mapped onto them.
+  filterState(st) {
+    if (!st) return { label: "connecting…", cls: "warn", state: null };
+    if (st.state === "error") return { label: "source error", cls: "bad", state: "error" };
+    if (st.state === "ended") return { label: "source ended", cls: "warn", state: "ended" };
+    const f = st.filter;
+    let s = f && f.state;
+    if (!f) s = (st.rates && st.rates.imu_hz === 0 && st.rates.frames_hz > 0) ? "vision_only" : "initializing";
+    s = { uninitialized: "initializing", not_initialized: "initializing", dead_reckoning: "coasting" }[s] || s;
+    const since = f && f.seconds_since_tag !== undefined && f.seconds_since_tag !== null ? f.seconds_since_tag
+      : st.last_tag_s_ago;
+    const table = {
+      initializing: ["initializing", "warn"], tracking: ["tracking", "ok"], lost: ["lost", "bad"],
+      vision_only: ["vision only", "vision"],
+      coasting: ["coasting" + (since !== null && since !== undefined ? ` ${Number(since).toFixed(0)} s since a tag` : ""),
+                 "warn"],
+    };
+    const [label, cls] = table[s] || [String(s || "?"), "warn"];
+    return { label, cls, state: s };
+  },
   fmt(v, digits) {
     return (v === null || v === undefined || Number.isNaN(v)) ? "–" : Number(v).toFixed(digits);
   },

@@ -30,10 +30,26 @@
     const [w, x, y, z] = q;
     return Math.atan2(2 * (y * z - w * x), 2 * (x * z + w * y));
   }
+  // Fused and tag-only poses disagree when their distance exceeds 3 combined 1-sigma (and 1 cm).
+  function disagreement(f, t) {
+    const el = $("pose-disagree");
+    const sf = f && f.sigma && f.sigma.position_m, st = t && (t.sigma_position_m || t.position_sigma_m);
+    if (!f || !t || !sf || !st) { el.classList.add("hidden"); return; }
+    const d = Math.hypot(...f.position.map((v, i) => v - t.position[i]));
+    const s = Math.hypot(...sf, ...st);
+    const bad = d > 3 * s && d > 0.01;
+    el.classList.toggle("hidden", !bad);
+    if (bad) el.textContent = `Fused and tag poses disagree: ${S.fmt(d, 3)} m apart, more than 3 × their ` +
+      `combined 1σ (${S.fmt(s, 3)} m). Check the tag map and the calibration.`;
+  }
   function onPose(msg) {
     window.seaposeStats.pose++;
     const f = showPose("f-", msg.fused);
     const t = showPose("t-", msg.tag);
+    const att = f && f.sigma && f.sigma.attitude_rad;
+    $("f-sigma-att").textContent = att ? S.fmt(S.deg(Math.hypot(...att)), 2) : "–";
+    $("f-state").textContent = msg.fused && msg.fused.state ? msg.fused.state : "–";
+    disagreement(f, t);
     $("t-ntags").textContent = t ? (t.n_tags || (t.tag_ids || []).length) : 0;
     $("t-reproj").textContent = t ? S.fmt(t.reproj_rms_px, 2) : "–";
     const truth = poseOf(msg.truth);
@@ -63,21 +79,62 @@
   function onStatus(st) {
     window.seaposeStats.status++;
     const pill = $("state-pill");
-    pill.textContent = st.state || "?";
-    pill.className = "pill " + (st.state === "running" ? "ok" : st.state === "error" ? "bad" : "warn");
+    const fs = S.filterState(st);
+    pill.textContent = fs.label;
+    pill.className = "pill " + fs.cls;
+    pill.dataset.state = fs.state || "";
     recording = !!(st.recording && (st.recording.state === undefined || st.recording.state === "recording"));
     const rb = $("record-btn");
     rb.textContent = recording ? "Stop recording" : "Record";
     rb.classList.toggle("recording", recording);
   }
+  // -- recovery: SSE, the video and the 3D view come back by themselves when the server does ----------
+  const VIDEO_URL = "/api/v1/camera.mjpg";
+  let lostAt = null;
+  let videoRetry = null;
+  let view3dUrl = null;
+  function videoMsg(text, cls) { $("video-msg").textContent = text || ""; $("video-msg").className = cls || "muted"; }
+  function startVideo() {
+    clearTimeout(videoRetry);
+    $("video").src = `${VIDEO_URL}?t=${Date.now()}`;
+  }
+  // The <img> cannot tell why a stream failed: ask the server once, then try again shortly.
+  async function videoFailed() {
+    clearTimeout(videoRetry);
+    try {
+      const ctl = new AbortController();
+      const r = await fetch(`${VIDEO_URL}?max_s=0.1&t=${Date.now()}`, { signal: ctl.signal });
+      if (r.status === 503) {
+        let why = "the server refused the video stream";
+        try { why = (await r.json()).error || why; } catch (e) { /* not JSON */ }
+        videoMsg("Video refused (503): " + why + ". Retrying…", "bad");
+      } else videoMsg("Video interrupted; reconnecting…", "warn");
+      ctl.abort();
+    } catch (e) { videoMsg("Server unreachable; reconnecting…", "warn"); }
+    videoRetry = setTimeout(startVideo, 2000);
+  }
+  function reload3d() { if (view3dUrl) $("view3d").src = view3dUrl; }
   function connect() {
     const es = new EventSource("/api/v1/stream");
+    es.onopen = () => {
+      if (lostAt !== null) {  // the server is back: restart what does not reconnect on its own
+        lostAt = null;
+        startVideo();
+        reload3d();
+      }
+    };
     const wrap = (fn) => (ev) => { nEvents++; $("ev-count").textContent = nEvents; try { fn(JSON.parse(ev.data)); } catch (e) { console.error(e); } };
     es.addEventListener("pose", wrap(onPose));
     es.addEventListener("imu", wrap(onImu));
     es.addEventListener("detections", wrap((d) => { window.seaposeStats.detections++; }));
     es.addEventListener("status", wrap(onStatus));
-    es.onerror = () => { $("state-pill").textContent = "reconnecting…"; $("state-pill").className = "pill warn"; };
+    es.onerror = () => {
+      if (lostAt === null) lostAt = Date.now();
+      $("state-pill").textContent = "reconnecting…"; $("state-pill").className = "pill warn";
+      $("state-pill").dataset.state = "reconnecting";
+      // a refused or failed (re)connection is not retried by the browser: open a new one
+      if (es.readyState === EventSource.CLOSED) setTimeout(connect, 2000);
+    };
     window.seaposeEventSource = es;
   }
   async function pollHealth() {
@@ -116,15 +173,27 @@
     try {
       if (recording) await S.api("DELETE", "/api/v1/recordings/current");
       else await S.api("POST", "/api/v1/recordings", {});
-    } catch (e) { alert("Recording: " + e.message); }
+      $("record-msg").textContent = "";
+    } catch (e) { $("record-msg").textContent = "Recording: " + e.message; }
   }
   async function main() {
     const info = await S.init();
-    if (info.viser_port) {
-      const f = $("view3d");
-      f.src = `${location.protocol}//${location.hostname}:${info.viser_port}/`;
-      f.classList.remove("hidden");
-    } else $("view3d-off").classList.remove("hidden");
+    const narrow = window.matchMedia("(max-width: 900px)");
+    const off = $("view3d-off");
+    if (!info.viser_port) {
+      off.textContent = "3D view off: the server runs without its viser port; the top-down plot below shows the same.";
+      off.classList.remove("hidden");
+    } else if (narrow.matches) {  // no viser on a small screen: it would not fit, and costs the phone a lot
+      off.textContent = "3D view off on a narrow screen (under 900 px wide); the top-down plot below shows the same.";
+      off.classList.remove("hidden");
+    } else {
+      view3dUrl = `${location.protocol}//${location.hostname}:${info.viser_port}/`;
+      $("view3d").src = view3dUrl;
+      $("view3d").classList.remove("hidden");
+    }
+    $("video").onerror = videoFailed;
+    $("video").onload = () => videoMsg("");
+    startVideo();
     if (info.features && info.features.recordings) {
       $("record-btn").classList.remove("hidden");
       $("record-btn").onclick = toggleRecording;

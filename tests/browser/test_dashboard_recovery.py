@@ -1,0 +1,120 @@
+"""Headless Chromium on the dashboard: the filter state in the pill, recovery from a server restart
+without a reload, a refused video stream said on the page, and a 360 px screen with no sideways scroll."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1] / "app"))
+from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
+from live_server_fixtures import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server  # noqa: E402
+
+pytestmark = pytest.mark.browser
+
+
+def _serve(config_dir: Path, port: int, extra: dict | None = None) -> LiveServer:
+    """The real server (runtime over the simulated rig, waitress) on a given port."""
+    from app.runtime import Runtime
+    from app.server import create_app, create_wsgi_server
+    from calibration_store.store import CalibrationStore
+
+    runtime = Runtime(make_rig(), store=CalibrationStore(config_dir / "calibration.json"))
+    runtime.start()
+    config = {"AUTH": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(config_dir), "DATA_DIR": str(config_dir)}
+    config.update(extra or {})
+    app = create_app(config, runtime=runtime)
+    server = create_wsgi_server(app, "127.0.0.1", port)
+    thread = threading.Thread(target=server.run, name="waitress-recovery", daemon=True)
+    thread.start()
+    return LiveServer(f"http://127.0.0.1:{port}", app, runtime, server, thread, config_dir)
+
+
+def _close(srv: LiveServer) -> None:
+    stop_wsgi_server(srv.server, srv.thread)
+    srv.runtime.stop()
+
+
+def test_pill_state_and_recovery_after_a_server_restart(tmp_path):
+    chromium_or_skip()
+    port = free_port()
+    srv = _serve(tmp_path, port)
+    try:
+        with browser_page(tmp_path) as (page, seen):
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(srv.url + "/")
+            # the pill tells the filter's state, in colour (the tank run starts on its tags)
+            page.wait_for_function("""() => { const p = document.getElementById('state-pill');
+                return ['initializing', 'tracking', 'coasting', 'lost'].includes(p.dataset.state); }""",
+                                   timeout=30_000)
+            page.wait_for_function("document.getElementById('state-pill').dataset.state === 'tracking'",
+                                   timeout=60_000)
+            assert "ok" in page.get_attribute("#state-pill", "class")
+            page.wait_for_function("document.getElementById('f-sigma-att').textContent !== '–'", timeout=30_000)
+            page.wait_for_function("document.getElementById('video').naturalWidth > 0", timeout=30_000)
+            _close(srv)
+            page.wait_for_function("document.getElementById('state-pill').dataset.state === 'reconnecting'",
+                                   timeout=30_000)
+            expect_text = page.locator("#state-pill").text_content()
+            assert "reconnecting" in expect_text
+            n_before = len(seen)
+            srv = _serve(tmp_path, port)
+            t_back = time.monotonic()
+            # no reload: the events and the video come back by themselves
+            page.wait_for_function("document.getElementById('state-pill').dataset.state !== 'reconnecting'",
+                                   timeout=30_000)
+            back_s = time.monotonic() - t_back
+            page.wait_for_function(f"""() => performance.getEntriesByType('navigation').length === 1 &&
+                document.getElementById('video').src.includes('t=')""", timeout=10_000)
+            later = seen[n_before:]
+            assert any("/api/v1/camera.mjpg" in u for u in later), later
+            assert any("/api/v1/stream" in u for u in later), later
+            page.wait_for_function("document.getElementById('video').naturalWidth > 0", timeout=30_000)
+            print(f"events back {back_s:.1f} s after the server's return")
+            assert errors == []
+            assert external(seen) == []
+    finally:
+        _close(srv)
+
+
+def test_a_refused_video_stream_is_said_on_the_page(tmp_path):
+    chromium_or_skip()
+    srv = _serve(tmp_path, free_port(), {"MAX_MJPEG_STREAMS": 0})
+    try:
+        with browser_page(tmp_path) as (page, _):
+            page.goto(srv.url + "/")
+            page.wait_for_function("document.getElementById('video-msg').textContent.includes('503')",
+                                   timeout=30_000)
+            assert "too many concurrent mjpeg streams" in page.locator("#video-msg").text_content()
+    finally:
+        _close(srv)
+
+
+def test_360_px_no_sideways_scroll_and_no_viser(tmp_path):
+    chromium_or_skip()
+    viser_port = free_port()  # nothing listens there: the page must not even try
+    srv = _serve(tmp_path, free_port(), {"VISER_PORT": viser_port})
+    try:
+        pages = ["/", "/static/imu_wizard.html", "/static/camera_wizard.html", "/static/calibration.html",
+                 "/static/recordings.html"]
+        with browser_page(tmp_path, viewport=(360, 800)) as (page, seen):
+            for path in pages:
+                page.goto(srv.url + path)
+                page.wait_for_load_state("load")
+                page.wait_for_timeout(500)  # let scripts fill the tables
+                width = page.evaluate("document.documentElement.scrollWidth")
+                assert width <= 360, f"{path} is {width} px wide at 360 px"
+            page.goto(srv.url + "/")
+            off = page.locator("#view3d-off")
+            page.wait_for_function("!document.getElementById('view3d-off').classList.contains('hidden')",
+                                   timeout=15_000)
+            assert "narrow screen" in off.text_content()
+            assert not any(f":{viser_port}" in u for u in seen)
+    finally:
+        _close(srv)
