@@ -1,5 +1,14 @@
 // Calibration page: what is in force, history with restore, upload/download, and the tag map editor.
 "use strict";
+// The 22 offset bytes (0x55..0x6A, int16 little-endian) in the units the chip runs in (datasheet 3.6.4:
+// accelerometer 1 m/s^2 = 100 LSB, magnetometer 1 uT = 16 LSB, gyroscope 1 deg/s = 16 LSB; radii raw).
+function offsetsText(b) {
+  const v = [];
+  for (let i = 0; i + 1 < b.length; i += 2) { const u = b[i] | (b[i + 1] << 8); v.push(u >= 32768 ? u - 65536 : u); }
+  const f = (xs, k, d) => xs.map((x) => (x / k).toFixed(d)).join(", ");
+  return `accel ${f(v.slice(0, 3), 100, 2)} m/s² · mag ${f(v.slice(3, 6), 16, 1)} µT · ` +
+    `gyro ${f(v.slice(6, 9), 16, 2)} °/s · radius accel ${v[9]}, mag ${v[10]}`;
+}
 (function () {
   const $ = (id) => document.getElementById(id);
   const S = window.Seapose;
@@ -12,7 +21,8 @@
     $("refused").classList.toggle("hidden", v.ok);
     $("refused").textContent = v.ok ? "" : v.error;
     $("saved-at").textContent = c.saved_at ? "saved " + c.saved_at : "(defaults, never saved)";
-    $("imu-offsets").textContent = c.imu.bno055_offsets ? c.imu.bno055_offsets.join(" ") : "none saved";
+    $("imu-offsets").textContent = c.imu.bno055_offsets ? offsetsText(c.imu.bno055_offsets) : "none saved";
+    $("imu-offsets").title = c.imu.bno055_offsets ? "raw bytes: " + c.imu.bno055_offsets.join(" ") : "";
     const lv = c.imu.levels;
     $("imu-levels").textContent = `sys ${lv.sys} gyro ${lv.gyro} accel ${lv.accel} mag ${lv.mag}`;
     $("imu-axis").textContent = `0x${c.imu.axis_map.config.toString(16)} / 0x${c.imu.axis_map.sign.toString(16)}`;

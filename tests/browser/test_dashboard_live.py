@@ -129,8 +129,11 @@ def test_small_screen_shows_the_top_down_plot(with_3d, tmp_path):
         page.goto(live.url + "/", wait_until="domcontentloaded")
         page.wait_for_function("() => window.seaposeStats && window.seaposeStats.status >= 1")
         assert page.locator("#plot2d").is_visible()
-        page.wait_for_function("() => document.getElementById('view3d').src !== ''")
-        assert not page.locator("#view3d").is_visible()  # the 3D view gives way on small screens
+        # the 3D view gives way on small screens: it says why, and viser is not loaded at all
+        page.wait_for_selector("#view3d-off:not(.hidden)")
+        assert "narrow screen" in page.locator("#view3d-off").inner_text()
+        assert not page.locator("#view3d").is_visible()
+        assert page.evaluate("document.getElementById('view3d').getAttribute('src')") in (None, "")
 
 
 def test_pose_changes_on_the_page_with_the_simulated_rig(tmp_path):
