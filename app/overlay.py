@@ -17,10 +17,43 @@ _WHITE = (255, 255, 255)
 _BLACK = (0, 0, 0)
 
 
-def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.5,
-          color: tuple[int, int, int] = _WHITE) -> None:
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, _BLACK, 3, cv2.LINE_AA)
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_HALO = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+
+
+def draw_text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.5,
+              color: tuple[int, int, int] = _WHITE) -> None:
+    """Write ``text`` at ``org`` (baseline left, px) in ``color`` with a 1 px black outline, in place.
+
+    The outline is the text's own shape grown by a pixel, not the text drawn again thicker:
+    OpenCV's Hershey glyphs advance further the thicker they are, so a thick black copy
+    drifts right of the thin one and the words look doubled ("degg").
+    """
+    (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
+    pad = 3
+    x0, y0 = org[0] - pad, org[1] - h - pad
+    x1, y1 = org[0] + w + pad, org[1] + base + pad
+    H, W = img.shape[:2]
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if cx0 >= cx1 or cy0 >= cy1:
+        return
+    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.putText(mask, text, (pad, pad + h), _FONT, scale, 255, 1, cv2.LINE_AA)
+    halo = cv2.dilate(mask, _HALO)
+    sl = (slice(cy0 - y0, cy1 - y0), slice(cx0 - x0, cx1 - x0))
+    a_text = (mask[sl].astype(np.float32) / 255.0)[..., None]
+    a_halo = (halo[sl].astype(np.float32) / 255.0)[..., None]
+    roi = img[cy0:cy1, cx0:cx1]
+    grey = roi.ndim == 2
+    px = roi[..., None].astype(np.float32) if grey else roi.astype(np.float32)
+    ink = np.array([float(np.mean(color))] if grey else color, np.float32)
+    px = px * (1.0 - a_halo)                       # the black outline
+    px = px * (1.0 - a_text) + ink * a_text        # the text on it
+    out = np.clip(px + 0.5, 0, 255).astype(np.uint8)
+    img[cy0:cy1, cx0:cx1] = out[..., 0] if grey else out
+
+
+_text = draw_text
 
 
 def _detection_fields(det) -> tuple[int, np.ndarray, np.ndarray]:

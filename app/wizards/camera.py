@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from app.overlay import draw_text
 from app.wizards import save_calibration_parts
 from calibration_store.schema import Calibration, CameraCalibration
 from drivers.sources import Frame
@@ -408,10 +409,7 @@ class CameraWizard:
         img = draw_view(frame.image, view, self._board, ok_colour=ok)
         if last:
             colour = (0, 200, 0) if last.get("accepted") else (0, 140, 255)
-            cv2.putText(img, last["reason"][:70], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
-                        cv2.LINE_AA)
-            cv2.putText(img, last["reason"][:70], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
-                        cv2.LINE_AA)
+            draw_text(img, last["reason"][:70], (8, 20), 0.5, colour)
         return _jpeg(img)
 
     def undistorted_jpeg(self) -> bytes | None:

@@ -56,7 +56,8 @@ def test_pill_state_and_recovery_after_a_server_restart(tmp_path):
             page.wait_for_function("document.getElementById('state-pill').dataset.state === 'tracking'",
                                    timeout=60_000)
             assert "ok" in page.get_attribute("#state-pill", "class")
-            page.wait_for_function("document.getElementById('f-sigma-att').textContent !== '–'", timeout=30_000)
+            page.wait_for_function("document.getElementById('f-sigma-att').textContent !== '–'",
+                                   timeout=30_000)
             page.wait_for_function("document.getElementById('video').naturalWidth > 0", timeout=30_000)
             _close(srv)
             page.wait_for_function("document.getElementById('state-pill').dataset.state === 'reconnecting'",
@@ -70,7 +71,7 @@ def test_pill_state_and_recovery_after_a_server_restart(tmp_path):
             page.wait_for_function("document.getElementById('state-pill').dataset.state !== 'reconnecting'",
                                    timeout=30_000)
             back_s = time.monotonic() - t_back
-            page.wait_for_function(f"""() => performance.getEntriesByType('navigation').length === 1 &&
+            page.wait_for_function("""() => performance.getEntriesByType('navigation').length === 1 &&
                 document.getElementById('video').src.includes('t=')""", timeout=10_000)
             later = seen[n_before:]
             assert any("/api/v1/camera.mjpg" in u for u in later), later

@@ -1,0 +1,40 @@
+"""``app.overlay.draw_text``: the black outline hugs the text (no thicker copy drifting right of it)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from app.overlay import draw_overlay, draw_text
+
+
+def _extent(mask: np.ndarray) -> tuple[int, int]:
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(cols[-1])
+
+
+def test_the_outline_is_the_text_grown_by_a_pixel():
+    text = "yaw -99.11 deg"
+    img = np.full((40, 300, 3), 128, np.uint8)
+    draw_text(img, text, (10, 25), 0.5, (255, 255, 255))
+    white = img[..., 0] > 200
+    dark = img[..., 0] < 60
+    assert white.sum() > 100 and dark.sum() > 100
+    # every dark pixel touches the text (within its one-pixel halo, plus anti-aliasing)
+    near = cv2.dilate(white.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert not (dark & ~near).any()
+    w0, w1 = _extent(white)
+    d0, d1 = _extent(dark)
+    assert w0 - 3 <= d0 and d1 <= w1 + 3  # the outline does not run past the text's last glyph
+    # the text is as wide as OpenCV's own thin text
+    (w, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    assert abs((w1 - w0) - w) <= 5
+
+
+def test_text_at_the_image_edge_and_on_grey_frames():
+    g = np.full((30, 60), 200, np.uint8)
+    draw_text(g, "clipped at the edge", (40, 8))
+    draw_text(g, "off", (500, 500))  # wholly outside: nothing drawn, no error
+    assert g.dtype == np.uint8 and (g < 60).any()
+    out = draw_overlay(np.zeros((48, 64), np.uint8), [], ["pose"])
+    assert out.shape == (48, 64, 3)
