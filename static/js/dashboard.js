@@ -4,6 +4,7 @@
   const $ = (id) => document.getElementById(id);
   const S = window.Seapose;
   const plot = new TopDownPlot($("plot2d"));
+  window.seaposePlot = plot;  // for the page's tests
   let nEvents = 0;
   let recording = false;
   window.seaposeStats = { pose: 0, imu: 0, detections: 0, status: 0, lastPose: null, lastImu: null };

@@ -119,3 +119,35 @@ def test_360_px_no_sideways_scroll_and_no_viser(tmp_path):
             assert not any(f":{viser_port}" in u for u in seen)
     finally:
         _close(srv)
+
+
+def test_plot_keeps_its_trail_over_a_reload_and_its_zoom_ignores_outliers(tmp_path):
+    chromium_or_skip()
+    srv = _serve(tmp_path, free_port())
+    try:
+        with browser_page(tmp_path) as (page, _):
+            page.goto(srv.url + "/")
+            page.wait_for_function("window.seaposePlot && window.seaposePlot.tracks.tag.length >= 5",
+                                   timeout=60_000)
+            page.wait_for_timeout(2500)  # saved every 2 s
+            n = page.evaluate("JSON.parse(sessionStorage.getItem('seapose.plot2d.tracks')).tag.length")
+            assert n >= 5
+            page.reload()
+            page.wait_for_function("window.seaposePlot !== undefined")
+            assert page.evaluate("window.seaposePlot.tracks.tag.length") >= n
+            zoom = page.evaluate("""() => {
+                const p = new TopDownPlot(document.createElement('canvas'));
+                p.tracks = { fused: [], tag: [], truth: [] };
+                p.setTagmap({ tags: [{ id: 0, size: 0.1, position: [0, 0, 0] },
+                                     { id: 1, size: 0.1, position: [2, 2, 0] }] });
+                for (let i = 0; i < 300; i++) {
+                    p.tracks.fused.push([2 * (i % 30) / 30, 2 * Math.floor(i / 30) / 10]);
+                }
+                p.tracks.fused.push([50, 50], [-40, 60]);  // a divergence spike
+                return { b: p.bounds(), s1: TopDownPlot.scaleLength(0.7),
+                         s2: TopDownPlot.scaleLength(3.2) }; }""")
+            x0, x1, y0, y1 = zoom["b"]
+            assert -1 < x0 and x1 < 3 and -1 < y0 and y1 < 3, zoom
+            assert zoom["s1"] == 0.5 and zoom["s2"] == 2
+    finally:
+        _close(srv)
