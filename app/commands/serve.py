@@ -152,6 +152,27 @@ def build(args: argparse.Namespace):
     return app, runtime, viz, cfg
 
 
+def dashboard_urls(host: str, port: int) -> list[str]:
+    """The addresses a browser can open: each of this machine's IPv4 addresses (loopback last)
+    when the server listens on all of them, else the one it listens on."""
+    if host not in ("0.0.0.0", "::", ""):
+        return [f"http://{host}:{port}/"]
+    import socket
+
+    import psutil
+
+    addrs: list[str] = []
+    try:
+        for nic in psutil.net_if_addrs().values():
+            for a in nic:
+                if a.family == socket.AF_INET and a.address not in addrs:
+                    addrs.append(a.address)
+    except OSError as exc:
+        log.debug("cannot list the network addresses: %s", exc)
+    addrs.sort(key=lambda a: (a.startswith("127."), a))
+    return [f"http://{a}:{port}/" for a in addrs] or [f"http://127.0.0.1:{port}/"]
+
+
 def run(args: argparse.Namespace) -> int:
     from app.config import ConfigError
     from app.server import create_wsgi_server
@@ -171,16 +192,17 @@ def run(args: argparse.Namespace) -> int:
             viz.stop()
         runtime.stop()
         return 2
-    shown = "localhost" if cfg.server.host in ("0.0.0.0", "::") else cfg.server.host
-    url = f"http://{shown}:{server.effective_port}/"
+    urls = dashboard_urls(cfg.server.host, server.effective_port)
     if app.config["AUTH"]:
-        if app.config.get("TOKEN_CREATED"):
-            log.warning("new API token (shown this once; kept in %s): open %s#token=%s",
-                        app.config["TOKEN_FILE"], url, app.config["API_TOKEN"])
+        # last thing before serving, so it is the last thing on the screen
+        if app.config.get("TOKEN_CREATED"):  # the secret is logged once, at its creation
+            log.warning("new API token (shown this once; kept in %s): open %s", app.config["TOKEN_FILE"],
+                        "  or  ".join(f"{u}#token={app.config['API_TOKEN']}" for u in urls))
         else:
-            log.info("dashboard at %s (API token in %s)", url, app.config["TOKEN_FILE"])
+            log.warning("dashboard at %s (add #token=THE_TOKEN once; the token is in %s)",
+                        "  or  ".join(urls), app.config["TOKEN_FILE"])
     else:
-        log.warning("dashboard at %s with authentication OFF (--no-auth)", url)
+        log.warning("dashboard with authentication OFF (--no-auth): %s", "  or  ".join(urls))
 
     def shutdown(*_a) -> None:
         # The handler runs in this (main) thread, inside waitress's select loop: leave it like Ctrl-C.
