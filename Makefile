@@ -2,7 +2,9 @@
 PY      ?= python3.11
 VENV    := .venv
 BIN     := $(VENV)/bin
-STAMP   := $(VENV)/.installed
+# `make run` installs what it runs; the test tools (extra "test") only for test and lint.
+STAMP_RUN  := $(VENV)/.installed-run
+STAMP_TEST := $(VENV)/.installed-test
 CHROMIUM ?= /usr/bin/chromium
 PORT    ?= 8080
 # The simulated rig with its IMU read through the BNO055 emulator and the real driver (so the
@@ -16,11 +18,15 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+$(STAMP_RUN): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(STAMP_RUN)
 
-run: $(STAMP)
+$(STAMP_TEST): $(STAMP_RUN)
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP_TEST)
+
+run: $(STAMP_RUN)
 	$(BIN)/seapose serve --source $(SOURCE) --host 0.0.0.0 --port $(PORT)
 
 # Debian's chromium for the browser tests (CI runs as root; nothing is downloaded by Playwright).
@@ -30,14 +36,14 @@ chromium:
 		else echo "chromium missing: sudo apt-get install chromium (browser tests will be skipped)"; fi; \
 	fi
 
-test: $(STAMP) chromium
+test: $(STAMP_TEST) chromium
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
+lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
 
-bench: $(STAMP)
+bench: $(STAMP_RUN)
 	$(BIN)/seapose bench --json
 
 clean:
