@@ -3,7 +3,9 @@
 Exit codes: 0 done; 1 the server refused or failed (its JSON error is printed on
 stderr); 2 bad usage or a local file problem; 3 the server cannot be reached;
 4 the token is missing or wrong (401/403). Results go to stdout as JSON (one
-object, or one line an event with ``pose --follow``).
+object, or one line an event with ``pose --follow``) with ``--json`` or when stdout is
+not a terminal; a person at a terminal gets tables and ``key  value`` lines instead
+(``app.commands.client_format``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ def add_arguments(p) -> None:
     p.add_argument("--url", required=True, help="the server, e.g. http://raspberrypi.local:8080")
     p.add_argument("--token", default=None, help=f"API token (default: ${TOKEN_ENV})")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for an answer")
+    p.add_argument("--json", action="store_true",
+                   help="JSON for scripts (the default when stdout is not a terminal); else tables")
     sub = p.add_subparsers(dest="client_command", required=True, metavar="COMMAND")
     sub.add_parser("status", help="the server's status")
     pose = sub.add_parser("pose", help="the latest pose; --follow prints one JSON line an update")
@@ -158,8 +162,16 @@ def _read_json_file(path: str):
         raise ClientError(f"{path} is not valid JSON: {exc}", EXIT_USAGE) from None
 
 
-def _emit(doc) -> None:
-    sys.stdout.write(json.dumps(doc) + "\n")
+_OUTPUT = {"json": True}
+
+
+def _emit(doc, kind: str | None = None) -> None:
+    if _OUTPUT["json"]:
+        sys.stdout.write(json.dumps(doc) + "\n")
+    else:
+        from app.commands.client_format import human, pose_line
+
+        sys.stdout.write((pose_line(doc) if kind == "pose_event" else human(doc, kind)) + "\n")
     sys.stdout.flush()
 
 
@@ -169,7 +181,7 @@ def _follow_pose(api: Api, count: int | None) -> None:
         for name, data in api.events("/api/v1/stream?events=pose"):
             if name != "pose":
                 continue
-            _emit(data)
+            _emit(data, "pose_event")
             n += 1
             if count is not None and n >= count:
                 return
@@ -188,7 +200,7 @@ def _record(api: Api, args) -> None:
     elif cmd == "status":
         _emit(api.json("GET", "/api/v1/recordings/current"))
     elif cmd == "list":
-        _emit(api.json("GET", "/api/v1/recordings"))
+        _emit(api.json("GET", "/api/v1/recordings"), "recordings")
     else:
         name = args.name
         out = Path(args.out or name)
@@ -217,6 +229,7 @@ def _tagmap(api: Api, args) -> None:
 
 def run(args) -> int:
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV)
+    _OUTPUT["json"] = bool(getattr(args, "json", False)) or not sys.stdout.isatty()
     try:
         if not args.timeout > 0:
             raise ClientError("--timeout must be > 0", EXIT_USAGE)
