@@ -65,7 +65,7 @@ function offsetsText(b) {
     tr.dataset.id = tag.id;
     const inp = (v, w) => `<input value="${v}" size="${w}">`;
     tr.innerHTML = `<td>${tag.id}</td><td>${inp(tag.size, 6)}</td><td>${inp(tag.position.join(", "), 18)}</td>` +
-                   `<td>${inp(tag.orientation_wxyz.map((v) => Number(v).toFixed(5)).join(", "), 28)}</td><td></td>`;
+                   `<td>${inp(tag.orientation_wxyz.map((v) => Number(v).toFixed(5)).join(", "), 34)}</td><td></td>`;
     const save = document.createElement("button"); save.textContent = "Save";
     const del = document.createElement("button"); del.textContent = "Delete";
     const [sizeI, posI, qI] = tr.querySelectorAll("input");

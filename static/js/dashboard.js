@@ -49,7 +49,8 @@
     const t = showPose("t-", msg.tag);
     const att = f && f.sigma && f.sigma.attitude_rad;
     $("f-sigma-att").textContent = att ? S.fmt(S.deg(Math.hypot(...att)), 2) : "–";
-    $("f-state").textContent = msg.fused && msg.fused.state ? msg.fused.state : "–";
+    $("f-state").textContent = msg.fused && msg.fused.state ? S.filterState({ filter: {
+      state: msg.fused.state, seconds_since_tag: msg.fused.seconds_since_tag } }).label : "–";
     disagreement(f, t);
     $("t-ntags").textContent = t ? (t.n_tags || (t.tag_ids || []).length) : 0;
     $("t-reproj").textContent = t ? S.fmt(t.reproj_rms_px, 2) : "–";

@@ -40,7 +40,7 @@
       a.href = `${BASE}/${encodeURIComponent(r.name)}`; a.textContent = "Download"; a.className = "dl";
       a.setAttribute("download", r.name);
       const rep = document.createElement("button"); rep.textContent = "Report"; rep.className = "report";
-      rep.onclick = () => report(r.name, true);
+      rep.onclick = () => report(r.name, false, true);
       const del = document.createElement("button"); del.textContent = "Delete"; del.className = "delete";
       del.onclick = async () => {
         if (del.dataset.armed !== "1") {  // a second press confirms (no pop-up)
@@ -103,7 +103,8 @@
     } else add("accuracy", "no ground truth in this recording (simulated recordings have it)");
   }
 
-  async function report(name, start) {
+  // Show the report of ``name``; ``start`` makes it again; ``orMake`` makes it when there is none yet.
+  async function report(name, start, orMake) {
     reportName = name;
     $("report-panel").classList.remove("hidden");
     $("report-name").textContent = name;
@@ -111,6 +112,7 @@
     try {
       st = start ? await S.api("POST", `${BASE}/${encodeURIComponent(name)}/report`)
         : await S.api("GET", `${BASE}/${encodeURIComponent(name)}/report`);
+      if (orMake && st.state === "none") st = await S.api("POST", `${BASE}/${encodeURIComponent(name)}/report`);
     } catch (e) { $("report-state").textContent = e.message; $("report-state").className = "bad"; return; }
     if (reportName !== name) return;
     const s = $("report-state");
@@ -120,6 +122,12 @@
     $("report-table").innerHTML = "";
     $("report-plots").innerHTML = "";
     if (st.state === "running") { setTimeout(() => report(name, false), 1000); return; }
+    if (st.state === "done" || st.state === "failed") {
+      const again = document.createElement("button");
+      again.textContent = "Replay again"; again.id = "report-again";
+      again.onclick = () => report(name, true);
+      s.append(" ", again);
+    }
     if (st.state === "done" && st.summary) {
       reportTable(st.summary);
       for (const p of st.plots) {
