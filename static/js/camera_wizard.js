@@ -150,6 +150,7 @@ const CW = (() => {
   // The simulated rig's board: a pad of places, tilts and distances (shown only in simulation).
   const simPose = { place: "centre", tilt: "flat", distance: "mid" };
   let simBuilt = false;
+  let simQueue = Promise.resolve();  // moves go one after the other: the last press is where the board ends
 
   function simButtons(boxId, key, names) {
     const box = $(boxId);
@@ -158,10 +159,13 @@ const CW = (() => {
       const b = document.createElement("button");
       b.textContent = n; b.dataset.sim = key; b.dataset.value = n;
       b.id = `sim-${key}-${n}`;
-      b.onclick = async () => {
+      b.onclick = () => {
         const before = simPose[key];
         simPose[key] = n;
-        if (!(await act("POST", "/sim/move", simPose))) simPose[key] = before;
+        const pose = Object.assign({}, simPose);
+        simQueue = simQueue.then(async () => {
+          if (!(await act("POST", "/sim/move", pose)) && simPose[key] === n) simPose[key] = before;
+        });
       };
       box.appendChild(b);
     }

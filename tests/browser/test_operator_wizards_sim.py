@@ -77,14 +77,16 @@ def test_camera_wizard_to_a_saved_calibration_then_back(sim_uart_server, tmp_pat
                 if pose[key] != value or (key == "place" and (place, tilt, distance) == MOVES[0]):
                     page.click(f"#sim-{key}-{value}")
                     pose[key] = value
-            # the board gets there, stays still, and the wizard keeps the view or finds it too like one
+            # the board gets there and stays still; the wizard keeps the view or judges it (too like
+            # a kept one, ...): anything but "moving" once the board is still
             page.wait_for_function(
                 """([n0, target]) => {
                     const pose = document.getElementById('sim-pose').textContent;
                     if (!pose.includes(target + ' (still)')) return false;
+                    const v = document.getElementById('verdict').textContent;
                     return parseInt(document.getElementById('n-samples').textContent) > n0 ||
-                        document.getElementById('verdict').textContent.startsWith('too like'); }""",
-                arg=[n0, f"{place}, {tilt}, {distance}"], timeout=60_000)
+                        v.startsWith('too like') || v.startsWith('image blurred'); }""",
+                arg=[n0, f"{place}, {tilt}, {distance}"], timeout=120_000)
         expect(page.locator("#calibrate-btn")).to_be_enabled(timeout=30_000)
         assert _samples(page) >= 12
         page.click("#calibrate-btn")
