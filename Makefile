@@ -38,10 +38,12 @@ chromium:
 
 test: $(STAMP_TEST) chromium
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 bench: $(STAMP_RUN)
 	$(BIN)/seapose bench --json

@@ -11,13 +11,10 @@ from __future__ import annotations
 import logging
 
 from calibration_store.schema import Calibration, TagMap
+from core.errors import SourceError
 from drivers.sources import Rig
 
 log = logging.getLogger(__name__)
-
-
-class SourceError(ValueError):
-    """An unknown or unusable ``--source``."""
 
 
 def parse_source(spec: str) -> tuple[str, str | None]:
@@ -46,21 +43,31 @@ def open_rig(
     height: int = 480,
     fps: float = 30.0,
     flip: str = "none",
+    exposure_s: float | None = None,
+    imu_hz: float = 100.0,
 ) -> Rig:
-    """Build the rig named by ``spec`` (see module docstring)."""
+    """Build the rig named by ``spec`` (see module docstring).
+
+    ``imu_hz`` is the IMU sample rate of the simulated rig, and the read rate of the driver on a
+    BNO055 (live, sim-uart); ``exposure_s`` a fixed camera exposure time in seconds (None:
+    automatic), for the live camera. A replay keeps the rates it was recorded at.
+    """
     kind, arg = parse_source(spec)
     if kind == "sim":
         from drivers.sim.rig import SimRig
+        from drivers.sim_board import BoardScene
 
-        return SimRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
-                      calibration=calibration)
+        rig = SimRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
+                     calibration=calibration, imu_hz=imu_hz)
+        rig.board_scene = BoardScene(rig.calibration.camera, seed=seed)  # the camera wizard's board
+        return rig
     if kind == "sim-uart":
         from drivers.sim_uart import SimUartRig
 
         return SimUartRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
-                          calibration=calibration)
+                          calibration=calibration, imu_hz=imu_hz)
     if kind == "replay":
-        from drivers.replay import ReplayRig
+        from drivers.recording.replay import ReplayRig
 
         return ReplayRig(arg, speed=1.0 if realtime else None)
     # live
@@ -71,6 +78,7 @@ def open_rig(
     cal = calibration or Calibration()
     if tagmap is None:
         raise SourceError("live source needs a tag map (tags.map path in the configuration)")
-    camera = open_camera(camera_device, width=width, height=height, fps=fps, flip=flip)
-    imu = LiveImuSource(imu_port, baudrate=imu_baudrate, reset_pin=reset_pin, calibration=cal.imu)
+    camera = open_camera(camera_device, width=width, height=height, fps=fps, flip=flip, exposure=exposure_s)
+    imu = LiveImuSource(imu_port, baudrate=imu_baudrate, reset_pin=reset_pin, calibration=cal.imu,
+                        rate_hz=imu_hz)
     return LiveRig(imu, camera, cal, tagmap)

@@ -15,11 +15,11 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 
+from core.samples import Event, Frame, ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
 from drivers.sim.gestures import GESTURES, Gesture, duration_s
-from drivers.sources import Event, Frame, ImuSample
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,8 @@ class SimUartRig:
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
-                 isolated: bool | None = None, self_calibrate: bool = True):
+                 isolated: bool | None = None, imu_hz: float = reg.FUSION_RATE_HZ,
+                 self_calibrate: bool = True):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -121,6 +122,10 @@ class SimUartRig:
             if calibration is not None:
                 kw["calibration"] = calibration
             sim_rig = SimRig(scenario, **kw)
+        if getattr(sim_rig, "board_scene", False) is None:  # the camera wizard's board, for serving
+            from drivers.sim_board import BoardScene
+
+            sim_rig.board_scene = BoardScene(sim_rig.calibration.camera, seed=seed)
         self._sim = sim_rig
         self.calibration = sim_rig.calibration
         self.tagmap = sim_rig.tagmap
@@ -154,7 +159,7 @@ class SimUartRig:
             log.warning("sim-uart: no event from the simulated rig in 2 s; using the monotonic clock")
         if isolated:
             self.emulator.set_motion_attr("offset_ns", int(self._offset_ns or 0))
-        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal)
+        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, rate_hz=imu_hz)
         self._imu_thread = threading.Thread(target=self._pump_imu, name="sim-uart-imu", daemon=True)
         self._imu_thread.start()
 

@@ -18,11 +18,11 @@ from flask import Blueprint, abort, current_app, jsonify, request
 
 from app.api import get_runtime, query_number
 from app.openapi import operation
-from app.streams import _clean, jpeg_response, mjpeg_response
+from app.streams import jpeg_response, mjpeg_response
 from app.wizards.camera import CameraWizard, WizardError
 from calibration_store.store import StoreError
+from core.board import BoardSpec
 from drivers.sim_board import DISTANCES, PLACES, TILTS
-from fusion.camera_calibration import BoardSpec
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def _act(fn, *args, **kwargs):
 
 
 def _state(d: dict):
-    return jsonify(_clean(d))
+    return jsonify(d)
 
 
 @bp.get("")

@@ -26,7 +26,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from app.recorder import Recorder, RecorderError
+    from drivers.recording.writer import Recorder, RecorderError
     from drivers.sim.rig import SimRig
 
     if args.duration is not None and not args.duration > 0:
@@ -62,7 +62,7 @@ def run(args) -> int:
 
 def write_sim_events(rig, rec) -> None:
     """Every event of ``rig`` into ``rec``, with ground truth at each frame and IMU sample."""
-    from drivers.sources import Frame
+    from core.samples import Frame
 
     truth = getattr(rig, "ground_truth", None)
     for event in rig.events():

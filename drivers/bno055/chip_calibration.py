@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sources import CalibLevels
+from core.samples import CalibLevels
 
 G = 9.80665
 

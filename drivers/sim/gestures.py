@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
-from drivers.sources import CalibLevels, ImuSample
-from fusion.geometry import exp_so3, log_so3, rotmat_to_quat
+from core.geometry import exp_so3, log_so3, rotmat_to_quat
+from core.samples import CalibLevels, ImuSample
 
 log = logging.getLogger(__name__)
 

@@ -23,12 +23,12 @@ from collections.abc import Iterator
 import numpy as np
 
 from calibration_store.schema import Calibration, TagMap
+from core.geometry import Pose
+from core.samples import Event, Frame
 from drivers.sim.imu_model import ImuModel, ImuNoiseParams
 from drivers.sim.render import render_planes
 from drivers.sim.scenarios import Scenario, get_scenario
-from drivers.sim_board import BoardScene
-from drivers.sources import Event, Frame, RateMeter
-from fusion.geometry import Pose
+from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -114,8 +114,9 @@ class SimRig:
         self._frame_rate = RateMeter()
         self._imu_rate = RateMeter()
         self._lock = threading.Lock()
-        # the camera wizard's simulated checkerboard, shown instead of the scene while it is on
-        self.board_scene = BoardScene(self.calibration.camera, seed=self.seed)
+        # the camera wizard's simulated checkerboard (a drivers.sim_board.BoardScene, attached by whoever
+        # serves this rig: drivers.registry), shown instead of the scene while it is on
+        self.board_scene = None
         log.info("sim rig: scenario %s seed %d, %s, %.0f fps, %.0f Hz IMU, water %s", self.scenario.name,
                  self.seed, "real time" if realtime else "as fast as possible", self.fps, self.imu_hz,
                  "on" if self.water else "off")
@@ -199,7 +200,8 @@ class SimRig:
     def _make_frame(self, seq: int, t_exp_ns: int, offset_ns: int) -> Frame:
         T_true = self.ground_truth(t_exp_ns)
         c = time.perf_counter()
-        image = self.board_scene.next_image()
+        scene = self.board_scene
+        image = None if scene is None else scene.next_image()
         if image is None:
             image = self.render(T_true, np.random.default_rng([self.seed, 0xF4A3E, seq]))
         else:

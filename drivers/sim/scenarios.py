@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
+from core.geometry import Pose, rpy_to_rotmat
 from drivers.sim.imu_model import ImuNoiseParams
 from drivers.sim.render import TexturedPlane
 from drivers.sim.trajectory import (
@@ -43,7 +44,6 @@ from drivers.sim.trajectory import (
 )
 from drivers.sim.water import MURKY, TURBID, WaterOptions
 from drivers.sim.world import BLACK, WHITE, tag_planes, textured_rect
-from fusion.geometry import Pose, rpy_to_rotmat
 
 log = logging.getLogger(__name__)
 

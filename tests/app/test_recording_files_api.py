@@ -18,9 +18,10 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 @pytest.fixture
 def setup(tmp_path):
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
 
     src = tmp_path / "src.mcap"
     fx.write(src, fx.events(2.0))
@@ -30,10 +31,11 @@ def setup(tmp_path):
     outside = tmp_path / "secret.mcap"
     outside.write_bytes(b"outside the recordings folder")
     os.symlink(outside, data / "link.mcap")
-    rt = Runtime(ReplayRig(src, speed=1.0, loop=True))
+    rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app({"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data),
-                      "CONFIG_DIR": str(tmp_path / "c"), "TESTING": True}, runtime=rt)
+    app = create_app(overrides={"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data),
+                                "RECORDINGS_DIR": str(data), "CONFIG_DIR": str(tmp_path / "c"),
+                                "TESTING": True}, runtime=rt)
     yield app.test_client(), data, outside, rt
     jobs = app.extensions.get("seapose.recording_reports")
     if jobs is not None:

@@ -20,15 +20,17 @@ pytestmark = pytest.mark.browser
 
 def _serve(config_dir: Path, port: int, extra: dict | None = None) -> LiveServer:
     """The real server (runtime over the simulated rig, waitress) on a given port."""
-    from app.runtime import Runtime
+    from app.compose import build_runtime
+    from app.config import Config
     from app.server import create_app, create_wsgi_server
     from calibration_store.store import CalibrationStore
 
-    runtime = Runtime(make_rig(), store=CalibrationStore(config_dir / "calibration.json"))
+    runtime = build_runtime(Config(), make_rig(), store=CalibrationStore(config_dir / "calibration.json"))
     runtime.start()
-    config = {"AUTH": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(config_dir), "DATA_DIR": str(config_dir)}
+    config = {"AUTH": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(config_dir), "DATA_DIR": str(config_dir),
+              "RECORDINGS_DIR": str(config_dir)}
     config.update(extra or {})
-    app = create_app(config, runtime=runtime)
+    app = create_app(overrides=config, runtime=runtime)
     server = create_wsgi_server(app, "127.0.0.1", port)
     thread = threading.Thread(target=server.run, name="waitress-recovery", daemon=True)
     thread.start()

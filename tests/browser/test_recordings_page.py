@@ -21,7 +21,7 @@ def test_record_list_download_report_delete(tmp_path):
     chromium_or_skip()
     cfg = tmp_path / "cfg"
     cfg.mkdir()
-    srv = start_live_server(cfg)
+    srv = start_live_server(cfg, extra={"RECORDINGS_DIR": str(cfg)})
     try:
         with browser_page(tmp_path, viewport=(1280, 900)) as (page, seen):
             errors: list[str] = []

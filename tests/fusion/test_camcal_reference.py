@@ -6,7 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from fusion.camera_calibration import BoardSpec, CalibrationError, calibrate, detect_board
+from core.board import BoardSpec
+from fusion.camera_board import detect_board
+from fusion.camera_solve import CalibrationError, calibrate
 
 # README of shared/data/opencv-chessboard-9x6
 REF = {"rms": 0.196, "fx": 532.8, "fy": 532.9, "cx": 342.5, "cy": 233.9}
@@ -14,13 +16,8 @@ BOARD = BoardSpec("checkerboard", 9, 6, 1.0)
 
 
 @pytest.fixture(scope="module")
-def reference_views():
-    from pathlib import Path
-
-    d = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opencv-chessboard-9x6"
-    files = sorted(d.glob("left*.jpg"))
-    if len(files) != 13:
-        pytest.skip(f"reference images not found in {d}")
+def reference_views(shared_files):
+    files = shared_files("opencv-chessboard-9x6", "left*.jpg", 13)
     views, names = [], []
     for f in files:
         view = detect_board(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), BOARD)
