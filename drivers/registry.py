@@ -55,9 +55,12 @@ def open_rig(
     kind, arg = parse_source(spec)
     if kind == "sim":
         from drivers.sim.rig import SimRig
+        from drivers.sim_board import BoardScene
 
-        return SimRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
-                      calibration=calibration, imu_hz=imu_hz)
+        rig = SimRig(arg or "tank", seed=seed, realtime=realtime, duration_s=duration_s,
+                     calibration=calibration, imu_hz=imu_hz)
+        rig.board_scene = BoardScene(rig.calibration.camera, seed=seed)  # the camera wizard's board
+        return rig
     if kind == "sim-uart":
         from drivers.sim_uart import SimUartRig
 

@@ -150,13 +150,31 @@ def list_recordings():
     live_path = None if rt is None else _current_path(rt)
     if live_path is not None and live_path.parent != recordings_dir().resolve():
         live_path = None
-    items = [dict(info, recording=False) for info in _index().scan(exclude=live_path)]
+    folder = recordings_dir().resolve()
+    # the index describes each file once; the start time is its last write less its duration (a stat)
+    items = [dict(info, recording=False, started_at=_started_at(folder / info["name"], info))
+             for info in _index().scan(exclude=live_path)]
     if live_path is not None:
         items.append({"name": live_path.name, "bytes": current.get("bytes"),
                       "duration_s": current.get("duration_s"), "channels": current.get("messages", {}),
-                      "complete": False, "recording": True, "error": None, "pending": False})
+                      "complete": False, "recording": True, "error": None, "pending": False,
+                      "started_at": _iso(current.get("started_at"))})
         items.sort(key=lambda i: i["name"])
     return jsonify({"recordings": items, "current": current})
+
+
+def _iso(t: float | None) -> str | None:
+    return None if t is None else datetime.fromtimestamp(float(t), UTC).isoformat(timespec="seconds")
+
+
+def _started_at(path: Path, info: dict) -> str | None:
+    """When a finished recording started (UTC ISO 8601): its file's last write less its duration
+    (MCAP times are the sensors' monotonic clock, not the wall clock)."""
+    try:
+        end = path.stat().st_mtime
+    except OSError:
+        return None
+    return _iso(end - float(info.get("duration_s") or 0.0))
 
 
 @bp.get("/<name>")
@@ -165,6 +183,8 @@ def download_recording(name: str):
     if not NAME_RE.match(name) or ".." in name:
         abort(400, description="bad recording name")
     folder = recordings_dir().resolve()
+    if (folder / name).is_symlink():  # never followed, wherever it points
+        abort(404, description=f"no recording named {name!r}")
     path = (folder / name).resolve()
     if path.parent != folder or not path.is_file() or path.suffix != ".mcap":
         abort(404, description=f"no recording named {name!r}")

@@ -116,6 +116,9 @@ class SimRig:
         self._frame_rate = RateMeter()
         self._imu_rate = RateMeter()
         self._lock = threading.Lock()
+        # the camera wizard's simulated checkerboard (a drivers.sim_board.BoardScene, attached by whoever
+        # serves this rig: drivers.registry), shown instead of the scene while it is on
+        self.board_scene = None
         log.info("sim rig: scenario %s seed %d, %s, %.0f fps, %.0f Hz IMU, water %s", self.scenario.name,
                  self.seed, "real time" if realtime else "as fast as possible", self.fps, self.imu_hz,
                  "on" if self.water else "off")
@@ -199,7 +202,12 @@ class SimRig:
     def _make_frame(self, seq: int, t_exp_ns: int, offset_ns: int) -> Frame:
         T_true = self.ground_truth(t_exp_ns)
         c = time.perf_counter()
-        image = self.render(T_true, np.random.default_rng([self.seed, 0xF4A3E, seq]))
+        scene = self.board_scene
+        image = None if scene is None else scene.next_image()
+        if image is None:
+            image = self.render(T_true, np.random.default_rng([self.seed, 0xF4A3E, seq]))
+        else:
+            T_true = None  # the board is not the scene: no ground truth for this frame
         ms = (time.perf_counter() - c) * 1e3
         with self._lock:
             self._frames += 1
