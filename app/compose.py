@@ -6,7 +6,9 @@
   (``detector_options(cfg)``: the ``[tags]`` detector settings, also for ``seapose detect``);
 - ``open_source(cfg, spec)``: the rig a ``--source`` names, with the configured files and devices;
 - ``build_runtime(cfg, rig, ...)``: the server's pipeline thread with its outputs (SSE, 3D view);
-- ``build_server(cfg)``: all of it plus the Flask app (``app.server.create_app``).
+- ``build_server(cfg)``: all of it plus the Flask app (``app.server.create_app``) and the
+  MAVLink and Foxglove outputs when configured (``mavlink_output``, ``foxglove_output``, also
+  used by ``seapose replay --mavlink / --foxglove``).
 
 Outputs (``app.outputs``) get their settings from their ``[outputs.NAME]`` section.
 """
@@ -116,6 +118,45 @@ def open_viz3d(cfg, runtime):
     return viz
 
 
+def mavlink_output(cfg, *, url: str | None = None, blocking: bool = False):
+    """The MAVLink output of ``[outputs.mavlink]`` (``url`` overrides its ``url``), or None when no
+    url is set. Its link opens on its own thread: a port that cannot be opened is its health's error."""
+    import numpy as np
+
+    from app.outputs.mavlink import CAM_ORIENTATIONS, MavlinkOutput
+    from core.geometry import Pose
+
+    m = cfg.outputs.mavlink
+    url = url or m.url
+    if url is None:
+        return None
+    T_body_cam = Pose(CAM_ORIENTATIONS[m.cam_orientation], np.array([m.cam_x_m, m.cam_y_m, m.cam_z_m]))
+    origin = None if m.origin_lat_deg is None else (m.origin_lat_deg, m.origin_lon_deg, m.origin_alt_m)
+    return MavlinkOutput(url, baud=m.baud, message=m.message, T_body_cam=T_body_cam,
+                         max_sigma_m=m.max_sigma_m, system_id=m.system_id, origin=origin, blocking=blocking)
+
+
+def foxglove_output(cfg, *, port: int | None = None, blocking: bool = False, strict: bool = False):
+    """The Foxglove WebSocket output of ``[outputs.foxglove]`` on ``server.host`` (``port`` overrides
+    its port and enables it), or None when not enabled. A port that cannot be bound is logged and
+    the output kept: its thread tries again and its health line shows the error (``strict``: the
+    ``OSError`` is raised instead, for a command that asked for it)."""
+    from app.outputs.foxglove_live import FoxgloveOutput
+
+    f = cfg.outputs.foxglove
+    if port is None and not f.enabled:
+        return None
+    out = FoxgloveOutput(host=cfg.server.host, port=f.port if port is None else port,
+                         image_format=f.image_format, blocking=blocking)
+    try:
+        out.open()
+    except OSError as exc:
+        if strict:
+            raise
+        log.error("%s", exc)
+    return out
+
+
 def run_with_outputs(rig, outputs, *, options, **kw):
     """``fusion.pipeline.run_headless`` over ``rig`` feeding ``outputs`` (started first with the
     recording's calibration, tag map and the fused estimate on demand, closed last): the
@@ -160,6 +201,9 @@ def build_server(cfg, *, viz3d: bool = True) -> Server:
     rig, cal_store, res = open_source(cfg)
     runtime = build_runtime(cfg, rig, store=cal_store, calibration_error=res.error)
     viz = open_viz3d(cfg, runtime) if viz3d else None
+    for out in (mavlink_output(cfg), foxglove_output(cfg)):
+        if out is not None:
+            runtime.add_output(out)
     runtime.start()
     app = create_app(cfg, runtime)
     app.config["VISER_PORT"] = viz.port if viz is not None else None

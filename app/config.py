@@ -254,7 +254,50 @@ class SseOutputConfig:
                              "this rate, not at the IMU's)", lo=0.1, hi=100.0)
 
 
-OUTPUT_SECTIONS: dict[str, type] = {"viz3d": Viz3dOutputConfig, "sse": SseOutputConfig}
+_MAVLINK_URL = (r"(udpout|udpin|udp|tcp|tcpin):[A-Za-z0-9.:_-]+:[0-9]{1,5}|/dev/[A-Za-z0-9/._-]+|COM[0-9]+",
+                "udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial device")
+
+
+@dataclass(frozen=True)
+class MavlinkOutputConfig:
+    """``[outputs.mavlink]``: the fused pose to an autopilot (ArduSub) over MAVLink 2."""
+
+    url: str | None = setting(None, "where to send (udpout:HOST:14550, udpin:0.0.0.0:14550, tcp:HOST:5760, "
+                              "or a serial device such as /dev/ttyUSB0); none: off", none="none",
+                              pattern=_MAVLINK_URL)
+    baud: int = setting(115200, "serial links only: baud rate", lo=1200, hi=4_000_000)
+    message: str = setting("odometry", "odometry (ODOMETRY) or vision (VISION_POSITION_ESTIMATE + "
+                           "VISION_SPEED_ESTIMATE)", choices=("odometry", "vision"))
+    max_sigma_m: float = setting(0.5, "send nothing while the largest 1-sigma position is above this, m",
+                                 lo=0.001, hi=100.0)
+    system_id: int = setting(1, "our MAVLink system id (the vehicle's: a companion shares it)", lo=1, hi=255)
+    cam_x_m: float = setting(0.0, "camera position forward of the vehicle's origin, m (like VISO_POS_X)",
+                             lo=-10.0, hi=10.0)
+    cam_y_m: float = setting(0.0, "camera position right of the vehicle's origin, m (like VISO_POS_Y)",
+                             lo=-10.0, hi=10.0)
+    cam_z_m: float = setting(0.0, "camera position below the vehicle's origin, m (like VISO_POS_Z)",
+                             lo=-10.0, hi=10.0)
+    cam_orientation: str = setting("forward", "camera mount: forward (looking ahead, image upright) or down "
+                                   "(looking down, image top towards the bow)", choices=("forward", "down"))
+    origin_lat_deg: float | None = setting(None, "SET_GPS_GLOBAL_ORIGIN latitude, degrees (none: not sent)",
+                                           lo=-90.0, hi=90.0, none="none")
+    origin_lon_deg: float | None = setting(None, "SET_GPS_GLOBAL_ORIGIN longitude, degrees", lo=-180.0,
+                                           hi=180.0, none="none")
+    origin_alt_m: float = setting(0.0, "SET_GPS_GLOBAL_ORIGIN altitude (AMSL), m", lo=-11_000.0, hi=10_000.0)
+
+
+@dataclass(frozen=True)
+class FoxgloveOutputConfig:
+    """``[outputs.foxglove]``: a Foxglove WebSocket server, the recordings' channels (on server.host)."""
+
+    enabled: bool = setting(False, "serve live data to the Foxglove app (ws://HOST:PORT)")
+    port: int = setting(8765, "WebSocket port of the Foxglove server", lo=1, hi=65535)
+    image_format: str = setting("jpeg", "how images go out when not already compressed: jpeg or png",
+                                choices=("jpeg", "png"))
+
+
+OUTPUT_SECTIONS: dict[str, type] = {"viz3d": Viz3dOutputConfig, "sse": SseOutputConfig,
+                                    "mavlink": MavlinkOutputConfig, "foxglove": FoxgloveOutputConfig}
 
 
 @dataclass(frozen=True)
@@ -263,6 +306,8 @@ class OutputsConfig:
 
     viz3d: Viz3dOutputConfig = field(default_factory=Viz3dOutputConfig)
     sse: SseOutputConfig = field(default_factory=SseOutputConfig)
+    mavlink: MavlinkOutputConfig = field(default_factory=MavlinkOutputConfig)
+    foxglove: FoxgloveOutputConfig = field(default_factory=FoxgloveOutputConfig)
 
 
 SECTIONS: dict[str, type] = {
@@ -721,6 +766,14 @@ def _check_together(values: dict[str, Any], sources: dict[str, str], file: Path 
     if values["server.port"] == values["server.viser_port"]:
         raise ConfigError("server.viser_port", f"must differ from server.port ({values['server.port']})",
                           origin("server.viser_port"))
+    lat, lon = values["outputs.mavlink.origin_lat_deg"], values["outputs.mavlink.origin_lon_deg"]
+    if (lat is None) != (lon is None):
+        key = "outputs.mavlink.origin_lon_deg" if lon is None else "outputs.mavlink.origin_lat_deg"
+        raise ConfigError(key, "set origin_lat_deg and origin_lon_deg together (or neither)", origin(key))
+    if values["outputs.foxglove.enabled"] and values["outputs.foxglove.port"] in (values["server.port"],
+                                                                                  values["server.viser_port"]):
+        raise ConfigError("outputs.foxglove.port", "must differ from server.port and server.viser_port",
+                          origin("outputs.foxglove.port"))
 
 
 def source_overrides(spec: str) -> dict[str, Any]:

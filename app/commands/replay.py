@@ -1,4 +1,6 @@
-"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR]`: the pipeline over a recording, headless."""
+"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR] [--mavlink URL] [--foxglove PORT]`: the
+pipeline over a recording, headless; with a MAVLink or Foxglove output it plays at real time
+(unless ``--speed`` says otherwise), so a simulator or a viewer sees the dive as it happened."""
 
 from __future__ import annotations
 
@@ -20,23 +22,35 @@ def add_arguments(p) -> None:
                    help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
                         "config dir; the calibration and tag map are the recording's)")
     p.add_argument("--speed", type=float, default=None,
-                   help="pace the replay (1.0 = real time); default: as fast as possible")
+                   help="pace the replay (1.0 = real time); default: as fast as possible, or real time "
+                        "with --mavlink / --foxglove")
+    p.add_argument("--mavlink", metavar="URL", default=None,
+                   help="also send the fused pose over MAVLink (udpout:HOST:14550, tcp:HOST:5760, ...; "
+                        "the other settings from [outputs.mavlink])")
+    p.add_argument("--foxglove", metavar="PORT", type=int, default=None,
+                   help="also serve the replay to the Foxglove app on this WebSocket port")
 
 
 def run(args) -> int:
-    from app.compose import pipeline_options, run_with_outputs
+    from app.compose import foxglove_output, mavlink_output, pipeline_options, run_with_outputs
     from app.config import ConfigError, load_config
     from app.outputs.tum import TumOutput
     from drivers.recording.format import RecordingError
     from drivers.recording.replay import ReplayRig
 
+    live_outputs = args.mavlink is not None or args.foxglove is not None
     try:
-        options = pipeline_options(load_config(args.config), dead_reckoning=True)
+        overrides = {"outputs.mavlink.url": args.mavlink}
+        if args.foxglove is not None:
+            overrides.update({"outputs.foxglove.enabled": True, "outputs.foxglove.port": args.foxglove})
+        cfg = load_config(args.config, overrides=overrides)
+        options = pipeline_options(cfg, dead_reckoning=True)
     except ConfigError as exc:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
+    speed = args.speed if args.speed is not None or not live_outputs else 1.0
     try:
-        rig = ReplayRig(args.file, speed=args.speed)
+        rig = ReplayRig(args.file, speed=speed)
     except (RecordingError, ValueError) as exc:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
@@ -52,6 +66,18 @@ def run(args) -> int:
         print(f"seapose replay: cannot write {args.out_tum}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     try:
+        # live outputs drop rather than hold the replay back (a slow link must not slow the pipeline)
+        live = [o for o in (mavlink_output(cfg), foxglove_output(cfg, strict=True)) if o is not None]
+        for o in live:
+            if o.name == "mavlink":
+                o.open()  # a link that cannot open is refused here, not found out after the replay
+        outputs += live
+    except (OSError, ValueError, ImportError) as exc:
+        rig.close()
+        rig.recording.close()
+        print(f"seapose replay: {exc}", file=sys.stderr)
+        return 2
+    try:
         result = run_with_outputs(rig, outputs, options=options, report_dir=args.report)
     finally:
         rig.close()
@@ -60,5 +86,6 @@ def run(args) -> int:
     summary["file"] = args.file
     summary["truncated"] = rig.recording.truncated
     summary["warnings"] = list(rig.warnings)
+    summary["outputs"] = {o.name: o.health() for o in outputs}
     print(json.dumps(summary))
     return 0

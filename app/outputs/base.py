@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +33,8 @@ from drivers.sources import RateMeter
 from fusion.pipeline import FrameResult
 
 log = logging.getLogger(__name__)
+
+_NO_ITEM = object()  # the worker woke for a tick, not for an event
 
 
 @dataclass(frozen=True)
@@ -109,9 +112,13 @@ class QueuedOutput:
     Subclasses implement ``handle`` (``kind`` is ``"imu"`` or ``"frame"``; ``result`` is None for
     IMU samples) and may override ``opened`` / ``closed`` for what happens on their thread first
     and last. An exception in ``handle`` is counted in ``health()`` and the output carries on.
+    ``handle`` returning False means it chose to send nothing: not counted as ``sent``.
+    A subclass that sets ``tick_s`` also gets ``tick()`` on its thread about every ``tick_s``
+    seconds, events or not (a link's heartbeat and its incoming messages).
     """
 
     name = "queued"
+    tick_s: float | None = None
 
     def __init__(self, *, max_queue: int = 256, blocking: bool = False):
         if max_queue < 1:
@@ -169,8 +176,32 @@ class QueuedOutput:
     def closed(self) -> None:
         """Called on the output's thread after the last event."""
 
-    def handle(self, kind: str, event, result: FrameResult | None) -> None:
+    def handle(self, kind: str, event, result: FrameResult | None) -> bool | None:
         raise NotImplementedError
+
+    def tick(self) -> None:
+        """Called on the output's thread about every ``tick_s`` seconds (if ``tick_s`` is set)."""
+
+    def _next_item(self, next_tick: float) -> tuple[object, float]:
+        """The next queued item (or ``_NO_ITEM`` when a tick is due first) and the next tick time."""
+        if self.tick_s is None:
+            return self._queue.get(), next_tick
+        now = time.monotonic()
+        if now >= next_tick:
+            self._tick_once()
+            return _NO_ITEM, now + self.tick_s
+        try:
+            return self._queue.get(timeout=next_tick - now), next_tick
+        except queue.Empty:
+            return _NO_ITEM, next_tick
+
+    def _tick_once(self) -> None:
+        try:
+            self.tick()
+        except Exception as exc:  # noqa: BLE001 - counted, shown in status, the output goes on
+            if self.stats.errors == 0:
+                log.exception("output %s failed in tick", self.name)
+            self.stats.failed(exc)
 
     def _run(self) -> None:
         try:
@@ -180,13 +211,16 @@ class QueuedOutput:
             self.stats.failed(exc)
             self._state = "error"
             return
+        next_tick = time.monotonic()
         while True:
-            item = self._queue.get()
+            item, next_tick = self._next_item(next_tick)
+            if item is _NO_ITEM:
+                continue
             if item is None:
                 break
             try:
-                self.handle(*item)
-                self.stats.sent()
+                if self.handle(*item) is not False:
+                    self.stats.sent()
             except Exception as exc:  # noqa: BLE001 - counted, shown in status, the output goes on
                 if self.stats.errors == 0:
                     log.exception("output %s failed", self.name)
