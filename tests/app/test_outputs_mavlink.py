@@ -152,7 +152,8 @@ def test_vision_messages_carry_the_same_pose(rx):
 def test_covariance_follows_the_lever_arm_like_a_finite_difference():
     """An IMU away from the body's origin and turned: each error direction of P maps like the
     difference of two poses (an oracle independent of the Jacobian)."""
-    T_imu_cam = Pose(exp_so3(np.array([0.3, -0.2, 0.5])) @ CAM_ORIENTATIONS["forward"], np.array([0.1, -0.3, 0.2]))
+    R_imu_cam = exp_so3(np.array([0.3, -0.2, 0.5])) @ CAM_ORIENTATIONS["forward"]
+    T_imu_cam = Pose(R_imu_cam, np.array([0.1, -0.3, 0.2]))
     base = _estimate(T_imu_cam=T_imu_cam, P=np.zeros((15, 15)))
     o0 = to_odometry(base, T_BODY_CAM, None)
     eps = 1e-6
@@ -203,9 +204,10 @@ def test_timesync_is_answered_in_the_senders_clock(rx):
 
 
 def test_gps_origin_is_sent_when_configured(rx):
-    cfg = load_config(env={}, overrides={"outputs.mavlink.url": f"udpout:127.0.0.1:{rx.port}",
-                                         "outputs.mavlink.origin_lat_deg": 47.5, "outputs.mavlink.origin_lon_deg": -3.25,
-                                         "outputs.mavlink.origin_alt_m": 2.0, "outputs.mavlink.system_id": 7})
+    m = "outputs.mavlink."
+    cfg = load_config(env={}, overrides={m + "url": f"udpout:127.0.0.1:{rx.port}", m + "system_id": 7,
+                                         m + "origin_lat_deg": 47.5, m + "origin_lon_deg": -3.25,
+                                         m + "origin_alt_m": 2.0})
     out = mavlink_output(cfg)
     out.start(OutputContext(Calibration(), TagMap(), lambda: None))
     rx.read(until=lambda m: any(x.get_type() == "SET_GPS_GLOBAL_ORIGIN" for x in m))
@@ -229,7 +231,8 @@ def test_a_bad_link_is_a_clear_error_in_the_health_line(tmp_path):
 
 
 class _Gap:
-    """The simulator with the IMU silent from ``t0`` to ``t1`` s: the filter must reinitialise."""
+    """The simulator with every sensor silent from ``t0`` to ``t1`` s (a cable's blip): the filter,
+    which will not integrate across so long a silence, must reinitialise at the next fix."""
 
     def __init__(self, rig, t0: float, t1: float):
         self.rig, self.calibration, self.tagmap = rig, rig.calibration, rig.tagmap
@@ -239,7 +242,7 @@ class _Gap:
         first = None
         for ev in self.rig.events():
             first = ev.t_ns if first is None else first
-            if isinstance(ev, ImuSample) and self.t0 <= ev.t_ns - first < self.t1:
+            if self.t0 <= ev.t_ns - first < self.t1:
                 continue
             yield ev
 
@@ -275,18 +278,18 @@ def test_a_simulated_run_streams_odometry_at_the_camera_rate_and_counts_a_reinit
     # the body is the camera itself: its pose is the truth, in NED
     out.T_body_cam = Pose(CAM_ORIENTATIONS["forward"], np.zeros(3))
     states = _States()
-    rig = _Gap(sim_rig(duration_s=3.0, fps=10.0), 1.2, 1.9)
+    rig = _Gap(sim_rig(duration_s=2.5, fps=10.0), 1.0, 1.7)
     result = run_with_outputs(rig, [states, out], options=pipeline_options(Config()))
     rx.read(timeout=1.0)
     odo = rx.of("ODOMETRY")
     h = out.health()
     fps = 10.0
     sendable = [f for f in states.frames if f[0] in ("tracking", "coasting", "vision_only")]
-    assert result.summary["frames"] == len(states.frames) >= 25
-    assert len(odo) == len(sendable) >= 15 and h["counts"]["sent"] == len(odo)
+    assert result.summary["frames"] == len(states.frames) >= 15
+    assert len(odo) == len(sendable) >= 10 and h["counts"]["sent"] == len(odo)
     assert [m.time_usec for m in odo] == [f[1] for f in sendable]  # none from other states
     dt = np.diff([m.time_usec for m in odo]) * 1e-6
-    assert abs(np.median(dt) - 1.0 / fps) < 0.02  # one message a frame, in the sender's (sensor) time
+    assert abs(np.median(dt) - 1.0 / fps) < 0.02 and dt.max() > 0.6  # a frame's message, sensor time
     # a reinitialisation after the IMU gap, and the counter says so
     assert sorted({m.reset_counter for m in odo}) == [1, 2]
     assert [m.reset_counter for m in odo] == sorted(m.reset_counter for m in odo)
