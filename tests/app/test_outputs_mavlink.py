@@ -304,3 +304,25 @@ def test_a_simulated_run_streams_odometry_at_the_camera_rate_and_counts_a_reinit
         qt = rotmat_to_quat(T_ned.R)
         assert min(np.abs(q - qt).max(), np.abs(q + qt).max()) < 0.1
     assert np.median(err) < 0.05
+
+
+def test_replay_feeds_mavlink_at_real_time_and_refuses_a_bad_link(tmp_path, rx, capsys):
+    import json
+
+    from app.cli import main
+
+    rec = tmp_path / "dive.mcap"
+    assert main(["simulate", "--scenario", "tank", "--duration", "1.0", "--out", str(rec)]) == 0
+    capsys.readouterr()
+    t0 = time.monotonic()
+    assert main(["replay", str(rec), "--mavlink", f"udpout:127.0.0.1:{rx.port}"]) == 0
+    wall = time.monotonic() - t0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rx.read(timeout=0.5)
+    h = summary["outputs"]["mavlink"]
+    assert h["state"] == "closed" and h["errors"] == 0 and h["counts"]["sent"] == len(rx.of("ODOMETRY")) >= 20
+    assert wall >= 0.9 * summary["duration_s"]  # paced at real time, not as fast as it can
+    assert main(["replay", str(rec), "--mavlink", str(tmp_path / "no-such-serial")]) == 2
+    assert "no-such-serial" in capsys.readouterr().err
+    assert main(["replay", str(rec), "--mavlink", "bogus:1"]) == 2
+    assert "outputs.mavlink.url" in capsys.readouterr().err
