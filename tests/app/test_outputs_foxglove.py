@@ -144,3 +144,32 @@ def test_a_port_in_use_is_refused_clearly_when_asked_and_shown_in_health_otherwi
     finally:
         first.close()
     assert foxglove_output(load_config(env={})) is None  # off unless enabled
+
+
+def test_the_server_runtime_shows_both_outputs_health_lines(sim_rig, port):
+    """The runtime of ``seapose serve`` feeds both; ``/api/v1/status``'s ``outputs`` has their lines."""
+    import socket as socket_mod
+
+    from app.compose import build_runtime, mavlink_output
+    from app.config import Config
+
+    rx = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    try:
+        cfg = load_config(env={}, overrides={"server.host": "127.0.0.1",
+                                             "outputs.mavlink.url": f"udpout:127.0.0.1:{rx.getsockname()[1]}",
+                                             "outputs.foxglove.enabled": True, "outputs.foxglove.port": port})
+        rt = build_runtime(Config(), sim_rig(duration_s=1.0))
+        rt.add_output(mavlink_output(cfg))
+        rt.add_output(foxglove_output(cfg))
+        rt.start()
+        assert _wait(lambda: rt.status()["state"] == "ended", timeout=120)
+        lines = rt.status()["outputs"]
+        rt.stop()
+    finally:
+        rx.close()
+    mav, fox = lines["mavlink"], lines["foxglove"]
+    assert mav["state"] == "running" and mav["errors"] == 0 and mav["counts"]["sent"] >= 20
+    assert "rate_hz" in mav and mav["counts"]["heartbeat"] >= 1
+    assert fox["state"] == "running" and fox["errors"] == 0 and fox["port"] == port
+    assert fox["counts"][rf.TOPIC_ESTIMATE] >= 20 and rf.TOPIC_IMAGE not in fox["counts"]  # no client
