@@ -1,6 +1,7 @@
-"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR] [--mavlink URL] [--foxglove PORT]`: the
-pipeline over a recording, headless; with a MAVLink or Foxglove output it plays at real time
-(unless ``--speed`` says otherwise), so a simulator or a viewer sees the dive as it happened."""
+"""`seapose replay FILE.mcap [--out-tum FILE] [--report DIR] [--tagmap FILE] [--mavlink URL]
+[--foxglove PORT]`: the pipeline over a recording, headless; with a MAVLink or Foxglove output it
+plays at real time (unless ``--speed`` says otherwise), so a simulator or a viewer sees the dive
+as it happened."""
 
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ def add_arguments(p) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="config.toml whose [filter] and [tags] tracking the pipeline uses (default: in the "
                         "config dir; the calibration and tag map are the recording's)")
+    p.add_argument("--tagmap", type=Path, default=None, metavar="FILE.json",
+                   help="use this tag map instead of the recording's /tagmap (e.g. one from seapose survey)")
     p.add_argument("--speed", type=float, default=None,
                    help="pace the replay (1.0 = real time); default: as fast as possible, or real time "
                         "with --mavlink / --foxglove")
@@ -49,6 +52,16 @@ def run(args) -> int:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
     speed = args.speed if args.speed is not None or not live_outputs else 1.0
+    tagmap = None
+    if args.tagmap is not None:
+        from calibration_store.schema import SchemaError, TagMap
+
+        try:
+            tagmap = TagMap.from_dict(json.loads(args.tagmap.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:  # SchemaError and JSONDecodeError are ValueErrors
+            where = "" if isinstance(exc, SchemaError | OSError) else " (not JSON)"
+            print(f"seapose replay: --tagmap {args.tagmap}{where}: {exc}", file=sys.stderr)
+            return 2
     try:
         rig = ReplayRig(args.file, speed=speed)
     except (RecordingError, ValueError) as exc:
@@ -78,12 +91,13 @@ def run(args) -> int:
         print(f"seapose replay: {exc}", file=sys.stderr)
         return 2
     try:
-        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report)
+        result = run_with_outputs(rig, outputs, options=options, report_dir=args.report, tagmap=tagmap)
     finally:
         rig.close()
         rig.recording.close()
     summary = dict(result.summary)
     summary["file"] = args.file
+    summary["tagmap"] = str(args.tagmap) if args.tagmap is not None else "recording"
     summary["truncated"] = rig.recording.truncated
     summary["warnings"] = list(rig.warnings)
     summary["outputs"] = {o.name: o.health() for o in outputs}
