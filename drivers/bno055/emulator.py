@@ -28,7 +28,9 @@ fusion itself (the motion source supplies the fused quaternion and gravity).
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import dataclasses
 import errno
 import logging
 import math
@@ -70,12 +72,18 @@ class Faults:
         Probability that one byte of a reply is lost on the wire.
     forced : list of int
         Status codes to answer the next transactions with, one each, in order (``force_status``).
+    jitter_s : float
+        Mean of an extra, exponentially distributed delay of each transaction (capped at ten
+        times the mean), s: UART, kernel and USB-bridge latency. A random part of it passes
+        before the chip latches its output registers, the rest before the reply goes out, so
+        a late request can also read a later fusion step.
     """
 
     overrun_rate: float = 0.0
     garbage_rate: float = 0.0
     drop_rate: float = 0.0
     forced: list[int] = field(default_factory=list)
+    jitter_s: float = 0.0
 
 
 def remap_matrix(config: int, sign: int) -> np.ndarray:
@@ -135,13 +143,27 @@ class Bno055Emulator:
         How long the self test runs (SYS_STATUS 4).
     st_result : int
         ST_RESULT after a self test or boot (0x0F: all passed).
+    clock_error : float
+        Relative error of the chip's own oscillator: fusion steps come every
+        ``1 / (100 Hz * (1 + clock_error))`` s of the host's clock (the chip has no timestamps,
+        so the host must track its period; 0.02 is a chip 2 % fast).
+
+    Attributes
+    ----------
+    last_read_epoch : int or None
+        Fusion step served by the latest data read.
+    sample_times(keys)
+        The true chip time of served samples (``sample_key``), for stamping tests.
     """
 
     def __init__(self, motion: Motion | None = None, *, baudrate: int = reg.UART_BAUD,
                  faults: Faults | None = None, seed: int = 0, boot_s: float = reg.POWER_ON_S,
                  latency_s: float = 0.0003, mount_axis: tuple[int, int] = (0x24, 0x00),
                  rx_burst_limit: int | None = None, autocal_s: float | None = 2.0,
-                 clk_switch_s: float = 0.03, self_test_s: float = 0.1, st_result: int = 0x0F):
+                 clk_switch_s: float = 0.03, self_test_s: float = 0.1, st_result: int = 0x0F,
+                 clock_error: float = 0.0):
+        if not -0.2 < clock_error < 0.2:
+            raise ValueError(f"clock_error must lie within +-0.2, got {clock_error!r}")
         self.motion: Motion = motion if motion is not None else static_motion(seed)
         self.baudrate = int(baudrate)
         self.faults = faults if faults is not None else Faults()
@@ -153,6 +175,7 @@ class Bno055Emulator:
         self.clk_switch_s = float(clk_switch_s)
         self.self_test_s = float(self_test_s)
         self.st_result = int(st_result)
+        self.fusion_hz = reg.FUSION_RATE_HZ * (1.0 + float(clock_error))
         self._rng = random.Random(seed)
         lrng = random.Random(seed + 1)
         # plausible learnt values, inside the ranges the chip stores (a calibration saved from this
@@ -170,9 +193,14 @@ class Bno055Emulator:
         self._running = False
         self._connected = False
         self._stall_until = 0.0
+        self._reply_extra_s = 0.0
         self.stats = {"frames": 0, "reads": 0, "writes": 0, "errors_sent": 0, "resets": 0,
                       "garbage_sent": 0, "bytes_dropped": 0}
         self.last_read_epoch: int | None = None    # fusion step served by the latest data read
+        # register key -> chip times (monotonic ns) of the fusion steps that produced it, oldest
+        # evicted first: the truth that host-side stamping is measured against
+        self._truth: dict[tuple[int, ...], list[int]] = {}
+        self._truth_order: collections.deque[tuple[int, ...]] = collections.deque()
         self._power_on()
 
     # ------------------------------------------------------------------ life cycle
@@ -365,9 +393,18 @@ class Bno055Emulator:
                  n_bytes: int, overrun: bool) -> None:
         self.stats["frames"] += 1
         with self._lock:
+            jitter = self.faults.jitter_s
+        after_s = 0.0
+        if jitter > 0:
+            d = min(self._rng.expovariate(1.0 / jitter), 10.0 * jitter)
+            before_s = d * self._rng.random()
+            after_s = d - before_s
+            time.sleep(before_s)
+        with self._lock:
             forced = self.faults.forced.pop(0) if self.faults.forced else None
             now = time.monotonic()
             self._advance(now)
+        self._reply_extra_s = after_s      # the reply leaves that much later
         if cmd not in (reg.CMD_READ, reg.CMD_WRITE):
             return self._reply(bytes((reg.RESP_STATUS, reg.STATUS_WRONG_START_BYTE)), t_first, n_bytes)
         status: int | None = None
@@ -410,7 +447,8 @@ class Bno055Emulator:
             self.stats["garbage_sent"] += 1
         # the reply is complete when its last byte would have left the chip's UART; it goes out
         # in one piece then (one wake-up per reply keeps the timing tight on a busy host)
-        t = max(time.monotonic(), t_first + n_in * self._byte_s) + self.latency_s
+        t = max(time.monotonic(), t_first + n_in * self._byte_s) + self.latency_s + self._reply_extra_s
+        self._reply_extra_s = 0.0
         t += len(out) * self._byte_s
         delay = t - time.monotonic()
         if delay > 0:
@@ -471,7 +509,7 @@ class Bno055Emulator:
         return out
 
     def _epoch(self, now: float) -> int:
-        return int((now - self._fusion_t0) * reg.FUSION_RATE_HZ)
+        return int((now - self._fusion_t0) * self.fusion_hz)
 
     def _fill_outputs(self, now: float) -> None:
         p = self.p0
@@ -482,9 +520,29 @@ class Bno055Emulator:
             return
         epoch = self._epoch(now)
         if self._epoch_cache is None or self._epoch_cache[0] != epoch:
-            t_ns = int((self._fusion_t0 + epoch / reg.FUSION_RATE_HZ) * 1e9)
+            t_ns = int((self._fusion_t0 + epoch / self.fusion_hz) * 1e9)
             self._epoch_cache = (epoch, self._encode(self.motion(t_ns)))
+            self._log_truth(self._epoch_cache[1], t_ns)
         p[reg.ACC_DATA_X_LSB:reg.CALIB_STAT + 1] = self._epoch_cache[1]
+
+    def _log_truth(self, block: bytes, t_ns: int) -> None:
+        key = _register_key(struct.unpack("<22hbB", block)[:22])
+        self._truth.setdefault(key, []).append(int(t_ns))
+        self._truth_order.append(key)
+        while len(self._truth_order) > _TRUTH_KEPT:
+            old = self._truth_order.popleft()
+            times = self._truth.get(old)
+            if times:
+                times.pop(0)
+                if not times:
+                    del self._truth[old]
+
+    def sample_times(self, keys) -> list[list[int]]:
+        """The chip times (monotonic ns) of the fusion steps whose outputs match each key of
+        ``keys`` (``sample_key`` of a host sample): usually one, several if the outputs repeated,
+        none if it is older than the last ``_TRUTH_KEPT`` steps (or never served)."""
+        with self._lock:
+            return [list(self._truth.get(tuple(int(v) for v in k), ())) for k in keys]
 
     def _encode(self, s: ImuSample) -> bytes:
         """Quantise one sample to registers 0x08..0x35 under UNIT_SEL, the axis map and the mode."""
@@ -585,6 +643,24 @@ class Bno055Emulator:
                 self.p0[lsb:lsb + 2] = before[i:i + 2]
 
 
+_TRUTH_KEPT = 60000      # fusion steps remembered for sample_times: 10 min at 100 Hz
+
+
+def _register_key(vals) -> tuple[int, ...]:
+    """The register values that identify one fusion step: accel, mag, gyro, linear accel."""
+    return tuple(int(v) for v in (*vals[0:9], *vals[16:19]))
+
+
+def sample_key(s: ImuSample) -> tuple[int, ...]:
+    """``_register_key`` of a sample as the driver decoded it (m/s^2, uT, rad/s units), so that
+    ``sample_times`` can say when the chip produced it."""
+    acc = np.rint(np.asarray(s.accel) * reg.ACC_LSB_PER_MS2)
+    mag = np.rint(np.asarray(s.mag) * reg.MAG_LSB_PER_UT)
+    gyr = np.rint(np.asarray(s.gyro) / reg.DEG * reg.GYR_LSB_PER_DPS)
+    lia = np.rint(np.asarray(s.lin_accel) * reg.LIA_LSB_PER_MS2)
+    return tuple(int(v) for v in (*acc, *mag, *gyr, *lia))
+
+
 def _euler_registers(R_E_imu: np.ndarray, radians: bool) -> np.ndarray:
     """Heading (clockwise from north, 0..360), roll, pitch of ``R_E_imu`` in register units.
 
@@ -647,6 +723,10 @@ def _child_main() -> int:
                     value = emu.set_faults(**args[0])
                 elif method == "reconnect":
                     value = emu.reconnect(power_cycled=bool(args[0]))
+                elif method == "sample_times":
+                    value = emu.sample_times(args[0])
+                elif method == "fusion_hz":
+                    value = emu.fusion_hz
                 elif method == "set_motion_attr":
                     setattr(emu.motion, str(args[0]), args[1])
                     value = None
@@ -693,8 +773,7 @@ class EmulatorProcess:
 
         faults = emulator_kw.get("faults")
         if isinstance(faults, Faults):
-            emulator_kw["faults"] = {"overrun_rate": faults.overrun_rate, "garbage_rate": faults.garbage_rate,
-                                     "drop_rate": faults.drop_rate, "forced": list(faults.forced)}
+            emulator_kw["faults"] = dataclasses.asdict(faults)
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env = dict(os.environ)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -751,6 +830,15 @@ class EmulatorProcess:
 
     def reset_chip(self) -> None:
         self._call("reset_chip")
+
+    def sample_times(self, keys) -> list[list[int]]:
+        """``Bno055Emulator.sample_times`` of the child (one request for all keys)."""
+        return self._request({"method": "sample_times", "args": [[list(k) for k in keys]]}, timeout=30.0)
+
+    @property
+    def fusion_hz(self) -> float:
+        """The child chip's true fusion rate (its oscillator error included), Hz."""
+        return float(self._call("fusion_hz"))
 
     def set_motion_attr(self, name: str, value) -> None:
         """Set an attribute of the child's motion object (e.g. a clock offset known only later)."""
