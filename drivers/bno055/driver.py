@@ -108,6 +108,9 @@ class BNO055:
         self._pin = None
         self._cancel = threading.Event()
         self.calibration_error: str | None = None
+        # when the latest request (the last attempt, after retries) went out: the earliest the chip
+        # can have latched what it answers (chip_clock)
+        self.last_request_ns: int | None = None
         self.stats = {"transactions": 0, "retries": 0, "overrun": 0, "timeouts": 0, "framing": 0,
                       "status_errors": 0, "resyncs": 0}
 
@@ -229,6 +232,7 @@ class BNO055:
                 self.stats["transactions"] += 1
                 try:
                     port.reset_input_buffer()
+                    self.last_request_ns = time.monotonic_ns()
                     protocol.send(port, frame, chunk=self.tx_chunk, gap_s=self.tx_gap_s)
                     if read_len is None:
                         status = protocol.receive_status(port)

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import collections
 import logging
+import random
 import threading
 import time
+from dataclasses import replace
+
+import numpy as np
 
 from drivers.bno055 import registers as reg
+from drivers.bno055.chip_clock import ChipClock
 from drivers.bno055.driver import BNO055, check_axis_remap
 from drivers.errors import CalibrationRejected, ChipReset, DriverError, ReplyTimeout, TransportError
 from drivers.sources import ImuSample, RateMeter
 
 log = logging.getLogger(__name__)
+
+STAMPING = ("chip", "arrival")
 
 _MAX_CONSECUTIVE_FAILURES = 3     # failed sample reads (past the driver's retries) before reopening
 # Reconnect back-off, first and longest: an open of a missing port costs nothing, and a chip
@@ -35,8 +42,11 @@ class LiveImuSource:
     """``drivers.sources.ImuSource`` over a real (or emulated) BNO055.
 
     A background thread owns the driver: it opens the chip (reset, then offsets and axis map
-    restored in the order ``BNO055.open`` documents), reads one burst every ``1/rate_hz`` s,
-    and queues the samples (timestamped when their bytes arrived). On a chip reset, a lost
+    restored in the order ``BNO055.open`` documents), reads one burst about every
+    ``1/poll_hz`` s (twice per chip sample, at a dithered phase), keeps the bursts whose outputs
+    changed, and queues them stamped with the time the chip produced them (``ChipClock``: the
+    chip's 100 Hz grid, tracked from the arrival times; samples missed in a stall leave a gap
+    of the right length). On a chip reset, a lost
     port or repeated failures it closes, backs off (20 ms, then 50 ms), reopens and
     restores the calibration again. ``read`` never waits on the UART, and no exception
     leaves the thread: failures become counters, ``state`` and ``last_error`` in ``status()``.
@@ -49,7 +59,14 @@ class LiveImuSource:
     calibration : ImuCalibration or None
         Offsets (``bno055_offsets``, may be None) and axis map to restore on every (re)connect.
     rate_hz : float
-        Poll rate; the chip's fusion runs at 100 Hz.
+        The chip's nominal output rate (its fusion runs at 100 Hz).
+    stamping : {"chip", "arrival"}
+        ``"chip"``: new samples only, stamped on the chip's grid. ``"arrival"``: one sample per
+        poll at ``rate_hz``, stamped when its bytes arrived (repeats and misses included; the
+        behaviour before the chip clock, kept to measure it against).
+    poll_hz : float or None
+        Reads per second with ``"chip"`` stamping (None: twice ``rate_hz``; the UART allows
+        about 190 bursts/s at 115200 baud).
     queue_size : int
         Samples kept for ``read``; the oldest are dropped (and counted) when nobody reads.
     driver : BNO055 or None
@@ -58,12 +75,24 @@ class LiveImuSource:
 
     def __init__(self, port: str, *, baudrate: int = reg.UART_BAUD, reset_pin: int | None = None,
                  calibration=None, rate_hz: float = reg.FUSION_RATE_HZ, queue_size: int = 1000,
-                 driver: BNO055 | None = None, timeout: float = 0.1, boot_timeout_s: float = 2.0):
+                 driver: BNO055 | None = None, timeout: float = 0.1, boot_timeout_s: float = 2.0,
+                 stamping: str = "chip", poll_hz: float | None = None):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if stamping not in STAMPING:
+            raise ValueError(f"stamping must be one of {STAMPING}, got {stamping!r}")
+        poll_hz = 2.0 * float(rate_hz) if poll_hz is None else float(poll_hz)
+        if stamping == "chip" and not poll_hz > rate_hz:
+            raise ValueError(f"poll_hz must exceed rate_hz ({rate_hz}) to see every sample, got {poll_hz!r}")
         _check_calibration(calibration)
         self.port = port
         self.rate_hz = float(rate_hz)
+        self.stamping = stamping
+        self.poll_hz = poll_hz if stamping == "chip" else self.rate_hz
+        byte_s = reg.byte_time_s(baudrate)
+        self.clock = ChipClock(self.rate_hz, request_s=4 * byte_s, reply_s=(2 + reg.BURST_LEN) * byte_s)
+        self._prev_outputs: bytes | None = None
+        self._dither = random.Random(0x5EA)
         self._driver = driver if driver is not None else BNO055(
             port, baudrate, reset_pin, timeout=timeout, boot_timeout_s=boot_timeout_s)
         self._calibration = calibration
@@ -77,7 +106,9 @@ class LiveImuSource:
         self._last_sample: ImuSample | None = None
         self._reapply = False
         self.counters = {"samples": 0, "dropped": 0, "read_failures": 0, "chip_resets": 0,
-                         "transport_errors": 0, "reconnects": 0, "open_failures": 0}
+                         "transport_errors": 0, "reconnects": 0, "open_failures": 0,
+                         "repeats": 0, "missed_samples": 0, "gaps": 0}
+        self.longest_gap_s = 0.0
         self._thread = threading.Thread(target=self._run, name="bno055-live", daemon=True)
         self._thread.start()
 
@@ -105,6 +136,10 @@ class LiveImuSource:
             "port": self.port,
             "rate_hz": self._rate.hz(),
             "target_rate_hz": self.rate_hz,
+            "stamping": self.stamping,
+            "poll_hz": self.poll_hz,
+            "chip_clock": self.clock.status() if self.stamping == "chip" else None,
+            "longest_gap_s": round(self.longest_gap_s, 4),
             "queued": len(self._queue),
             **self.counters,
             "uart": d,
@@ -179,7 +214,7 @@ class LiveImuSource:
         first = True
         backoff = _BACKOFF_S[0]
         failures = 0
-        period = 1.0 / self.rate_hz
+        period = 1.0 / self.poll_hz
         while not self._stop.is_set():
             if not self._driver.is_open:
                 offsets, axis = self._calib_args()
@@ -213,6 +248,9 @@ class LiveImuSource:
                     self._reapply = False
                 backoff = _BACKOFF_S[0]
                 failures = 0
+                # a reopened chip may have rebooted: its grid has a new phase
+                self.clock.reset()
+                self._prev_outputs = None
                 self._state = "running"
                 next_t = time.monotonic()
             if self._reapply:
@@ -247,8 +285,13 @@ class LiveImuSource:
                     continue
             else:
                 failures = 0
-                self._push(sample)
-            next_t += period
+                if self.stamping == "arrival":
+                    self._push(sample)
+                else:
+                    self._stamp_and_push(sample)
+            # dithered, so that the reads sweep every phase of the chip's grid (chip_clock's
+            # envelope needs some that land just after a new sample)
+            next_t += period * (self._dither.uniform(0.7, 1.3) if self.stamping == "chip" else 1.0)
             delay = next_t - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
@@ -285,6 +328,26 @@ class LiveImuSource:
         self._error(e)
         self._state = "reconnecting"
         self._driver.close()
+
+    def _stamp_and_push(self, sample: ImuSample) -> None:
+        """Queue ``sample`` if its outputs are new, at the chip's time for it."""
+        outputs = np.concatenate([sample.accel, sample.gyro, sample.mag, sample.quat_wxyz,
+                                  sample.lin_accel, sample.gravity]).tobytes()
+        new = outputs != self._prev_outputs
+        self._prev_outputs = outputs
+        t_sent = getattr(self._driver, "last_request_ns", None)
+        st = self.clock.poll(t_sent if t_sent is not None else sample.t_ns, sample.t_ns, new)
+        if st is None:
+            self.counters["repeats"] += 1      # the same fusion step read again
+            return
+        if st.missed:
+            self.counters["missed_samples"] += st.missed
+            gap_s = (st.missed + 1) / self.clock.rate_hz
+            if st.missed >= 2:
+                self.counters["gaps"] += 1
+                log.debug("BNO055 on %s: %d samples missed (%.0f ms gap)", self.port, st.missed, gap_s * 1e3)
+            self.longest_gap_s = max(self.longest_gap_s, gap_s)
+        self._push(replace(sample, t_ns=st.t_ns))
 
     def _push(self, sample: ImuSample) -> None:
         self._last_sample = sample
