@@ -74,6 +74,18 @@ class SimUartRig:
         Fault switches for the emulator (``.emulator.faults`` afterwards).
     sim_rig : Rig or None
         A prepared simulated rig (tests); it must expose ``imu_model.sample(t_ns)``.
+    frames : Rig or None
+        Where the frames come from instead of the simulated rig's renderer: a recording of the
+        same scenario and seed replayed in real time (``ReplayRig(path, speed=1.0)``), so that
+        rendering does not load the CPU under test (``app.stress``); its IMU samples are
+        dropped like the simulated rig's. Closed with this rig.
+    clock_error : float
+        The emulated chip's oscillator error (``Bno055Emulator``; 0.01: 1 % fast).
+    stamping : {"chip", "arrival"}
+        How the live source stamps its samples (``LiveImuSource``).
+    reader_process : bool or None
+        Run the live source in a process of its own (``ImuReaderProcess``), so that the
+        server's threads cannot starve its polling of the GIL. None: when ``isolated``.
     isolated : bool or None
         Run the emulator in its own process (``EmulatorProcess``), as the chip is its own
         hardware and the server's threads would otherwise starve it. None: isolated unless a
@@ -82,13 +94,14 @@ class SimUartRig:
     Attributes
     ----------
     emulator : Bno055Emulator
-    imu : LiveImuSource
+    imu : LiveImuSource or ImuReaderProcess
     """
 
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
-                 isolated: bool | None = None):
+                 isolated: bool | None = None, frames=None, clock_error: float = 0.0,
+                 stamping: str = "chip", reader_process: bool | None = None):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -103,6 +116,7 @@ class SimUartRig:
                 kw["calibration"] = calibration
             sim_rig = SimRig(scenario, **kw)
         self._sim = sim_rig
+        self._frames = frames
         self.calibration = sim_rig.calibration
         self.tagmap = sim_rig.tagmap
         self._model = _imu_model_of(sim_rig)
@@ -112,7 +126,7 @@ class SimUartRig:
         self._offset_ready = threading.Event()
         self.dropped = 0
         imu_cal = self.calibration.imu
-        emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed,
+        emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed, "clock_error": clock_error,
                   "mount_axis": (imu_cal.axis_config, imu_cal.axis_sign)}
         # the emulator first (its process takes a while to start), then the simulation, whose
         # first event fixes the clock offset; the chip samples no motion before the host opens it
@@ -132,11 +146,22 @@ class SimUartRig:
             log.warning("sim-uart: no event from the simulated rig in 2 s; using the monotonic clock")
         if isolated:
             self.emulator.set_motion_attr("offset_ns", int(self._offset_ns or 0))
-        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal)
+        if reader_process if reader_process is not None else isolated:
+            from drivers.bno055.reader_process import ImuReaderProcess
+
+            self.imu = ImuReaderProcess(self.emulator.port, calibration=imu_cal, stamping=stamping)
+        else:
+            self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, stamping=stamping)
         self._imu_thread = threading.Thread(target=self._pump_imu, name="sim-uart-imu", daemon=True)
         self._imu_thread.start()
 
     # ------------------------------------------------------------------ clocks
+    @property
+    def clock_offset_ns(self) -> int:
+        """Simulation time minus monotonic time, ns: IMU samples are read on the monotonic
+        clock and handed out on the simulation's (add it to the emulator's chip times)."""
+        return int(self._offset_ns or 0)
+
     def _sim_ns(self, mono_ns: int) -> int:
         return mono_ns + (self._offset_ns or 0)
 
@@ -158,7 +183,7 @@ class SimUartRig:
 
     def _pump_sim(self) -> None:
         try:
-            for ev in self._sim.events():
+            for ev in (self._frames if self._frames is not None else self._sim).events():
                 if self._offset_ns is None:
                     self._offset_ns = int(ev.t_ns) - time.monotonic_ns()
                     self._offset_ready.set()
@@ -221,6 +246,8 @@ class SimUartRig:
             self.emulator.stop()
             try:
                 self._sim.close()
+                if self._frames is not None:
+                    self._frames.close()
             finally:
                 self._sim_thread.join(timeout=2.0)
                 self._imu_thread.join(timeout=2.0)

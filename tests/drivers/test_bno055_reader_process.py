@@ -1,0 +1,62 @@
+"""The live IMU source in its own process: samples, status, calibration calls and shutdown over the pipe."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+
+import bno055_fixtures as fx
+import pytest
+
+from calibration_store.schema import ImuCalibration
+from drivers.bno055.reader_process import ImuReaderProcess
+from drivers.errors import DriverError
+from drivers.sources import ImuSource
+
+pytestmark = pytest.mark.timeout(90)
+
+CAL = ImuCalibration(bno055_offsets=fx.profile(3), axis_config=0x21, axis_sign=0x04,
+                     levels={"sys": 3, "gyro": 3, "accel": 3, "mag": 3})
+
+
+def test_samples_status_calibration_and_close():
+    with fx.emulator_process() as emu:
+        src = ImuReaderProcess(emu.port, calibration=CAL)
+        try:
+            assert isinstance(src, ImuSource)
+            first = src.read(timeout=20.0)   # a slow, busy host takes seconds to open the chip
+            assert first is not None, src.status()
+            got = [src.read(timeout=1.0) for _ in range(20)]
+            ts = [first.t_ns] + [s.t_ns for s in got if s is not None]
+            assert len(ts) == 21 and all(b > a for a, b in zip(ts, ts[1:], strict=False))
+            assert src.latest() is not None
+            st = src.status()
+            json.dumps(st)
+            assert st["state"] == "running" and st["stamping"] == "chip"
+            assert st["process"]["alive"] and "chip_clock" in st
+            assert src.get_offsets() == CAL.bno055_offsets
+            new = replace(CAL, bno055_offsets=fx.profile(5))
+            src.set_calibration(new)
+            with pytest.raises(ValueError):
+                src.set_calibration(replace(CAL, bno055_offsets=b"\x00" * 3))
+            assert src.snapshot_calibration().axis_config == CAL.axis_config
+        finally:
+            src.close()
+        left = [src.read(timeout=0.5) for _ in range(1001)]       # what was queued, then nothing
+        assert left[-1] is None
+        assert not src.status()["process"]["alive"]
+        with pytest.raises(DriverError):
+            src.get_offsets()
+
+
+def test_a_missing_port_is_an_error_state_in_status():
+    src = ImuReaderProcess("/nonexistent/ttyNONE", boot_timeout_s=0.2)
+    try:
+        assert src.read(timeout=1.0) is None
+        deadline = time.monotonic() + 20.0      # the child may still be starting on a busy host
+        while (st := src.status())["state"] != "error" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert st["state"] == "error" and st["open_failures"] >= 1 and st["process"]["alive"]
+    finally:
+        src.close()
