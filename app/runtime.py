@@ -12,6 +12,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -125,16 +126,21 @@ class Runtime:
     store : calibration_store.store.CalibrationStore or None
         Where calibration is saved; None keeps it in memory.
     options : RuntimeOptions
+    on_frame : callable (FrameResult, Pipeline) -> None, or None
+        Called on the pipeline thread after each frame (the stress benchmark scores the live
+        path with it); it must be quick, and what it raises is logged, never propagated.
     """
 
     def __init__(self, rig: Rig, *, store=None, options: RuntimeOptions | None = None,
-                 calibration_error: str | None = None):
+                 calibration_error: str | None = None,
+                 on_frame: Callable[[FrameResult, Pipeline], None] | None = None):
         self.rig = rig
         self.store = store
         self.options = options or RuntimeOptions()
         self.calibration: Calibration = rig.calibration
         self.tagmap: TagMap = rig.tagmap
         self.calibration_error = calibration_error
+        self._on_frame_hook = on_frame
         self.bus = Broadcaster()
         self.started_at = time.time()
         self._lock = threading.Lock()
@@ -198,6 +204,11 @@ class Runtime:
             result = self._pipeline.process_frame(event)
             self._rate["frames"].tick()
             self._on_frame(event, result)
+            if self._on_frame_hook is not None:
+                try:
+                    self._on_frame_hook(result, self._pipeline)
+                except Exception:  # noqa: BLE001 - an observer must not stop the pipeline
+                    log.exception("on_frame hook failed")
             if rec is not None:
                 rec.write_frame(event)
                 if event.T_world_cam_true is not None:

@@ -12,7 +12,10 @@ the others' numbers:
   baud (burst read, with 2 % injected 0x07, and the per-vector baseline);
 - ``replay``: a simulated tank recording replayed headless, speed-up over real time on
   every CPU and on one (pinned, where the OS allows), and the EKF's accuracy;
-- ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s.
+- ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s;
+- ``stress`` (only with ``--only stress``, minutes): the live server's pipeline on ``sim-uart``
+  with CPU burners, IMU gaps and UART jitter, scored against ground truth and against the
+  same scenario replayed offline (``app.stress``).
 """
 
 from __future__ import annotations
@@ -34,11 +37,18 @@ PARTS = ("render", "detect", "ekf", "uart", "replay")
 def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--only", default=",".join(PARTS),
-                   help=f"comma-separated parts to run (default: {','.join(PARTS)}; also: load)")
+                   help=f"comma-separated parts to run (default: {','.join(PARTS)}; also: load, stress)")
     p.add_argument("--quick", action="store_true", help="shorter runs (less precise)")
     p.add_argument("--load", action="store_true", help="also run the 60 s server load test")
     p.add_argument("--replay-seconds", type=float, default=60.0, help="length of the replayed recording")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stress-seconds", type=float, default=50.0,
+                   help="stress: length of the live run and of its replayed reference, s")
+    p.add_argument("--stress-burners", type=int, default=2, help="stress: CPU-burning processes")
+    p.add_argument("--stress-stamping", choices=("chip", "arrival"), default="chip",
+                   help="stress: how the live IMU source stamps samples (arrival: as before the chip clock)")
+    p.add_argument("--stress-reader", choices=("process", "thread"), default="process",
+                   help="stress: the live IMU source in its own process (as serve runs it) or a thread")
 
 
 def _frames(scenario: str, seconds: float, seed: int, water: bool | None = None):
@@ -176,13 +186,24 @@ def bench_load(quick: bool, seed: int) -> dict:
     return run_benchmark(15.0 if quick else 60.0)
 
 
+def bench_stress(args) -> dict:
+    from app.stress import StressOptions, run_stress
+
+    if not args.stress_seconds > 0 or args.stress_burners < 0:
+        raise ValueError("--stress-seconds must be > 0 and --stress-burners >= 0")
+    return run_stress(StressOptions(duration_s=args.stress_seconds, seed=args.seed,
+                                    burners=args.stress_burners, stamping=args.stress_stamping,
+                                    reader_process=args.stress_reader == "process"))
+
+
 def run(args) -> int:
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
     if args.load and "load" not in parts:
         parts.append("load")
-    unknown = [p for p in parts if p not in (*PARTS, "load")]
+    extra = ("load", "stress")
+    unknown = [p for p in parts if p not in (*PARTS, *extra)]
     if unknown:
-        print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, 'load']}"}))
+        print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, *extra]}"}))
         return 2
     funcs = {"render": bench_render, "detect": bench_detect, "ekf": bench_ekf, "uart": bench_uart,
              "load": bench_load}
@@ -193,6 +214,8 @@ def run(args) -> int:
         try:
             if part == "replay":
                 out[part] = bench_replay(args.quick, args.seed, args.replay_seconds)
+            elif part == "stress":
+                out[part] = bench_stress(args)
             else:
                 out[part] = funcs[part](args.quick, args.seed)
         except Exception as exc:  # noqa: BLE001 - one failing part must not hide the others
