@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 from collections.abc import Iterator
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import Event, FrameSource, ImuSource
+from drivers.sources import ArrivalQueue, Event, FrameSource, ImuSource
 
 log = logging.getLogger(__name__)
 
@@ -17,21 +16,26 @@ class LiveRig:
     """Implements ``drivers.sources.Rig`` over an ``ImuSource`` and a ``FrameSource``.
 
     Each source is read by its own thread into one queue, so events come out in the
-    order they arrived; neither sensor can stall the other.
+    order they arrived; neither sensor can stall the other. A consumer that lags (a starved
+    CPU) loses the oldest waiting frames, never IMU samples (``ArrivalQueue``).
     """
 
     def __init__(self, imu: ImuSource | None, camera: FrameSource | None,
-                 calibration: Calibration, tagmap: TagMap, *, max_queue: int = 2000):
+                 calibration: Calibration, tagmap: TagMap, *, max_queue: int = 20000, max_frames: int = 4):
         if imu is None and camera is None:
             raise ValueError("a live rig needs at least an IMU or a camera")
         self.imu = imu
         self.camera = camera
         self.calibration = calibration
         self.tagmap = tagmap
-        self._q: queue.Queue[Event] = queue.Queue(maxsize=max_queue)
+        self._q = ArrivalQueue(max_frames=max_frames, max_events=max_queue)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self.dropped = 0
+
+    @property
+    def dropped(self) -> int:
+        """Events dropped because the consumer lagged (frames, or anything past ``max_queue``)."""
+        return self._q.dropped_frames + self._q.dropped_events
 
     def _pump(self, src) -> None:
         while not self._stop.is_set():
@@ -43,10 +47,7 @@ class LiveRig:
                 continue
             if ev is None:
                 continue
-            try:
-                self._q.put(ev, timeout=0.5)
-            except queue.Full:
-                self.dropped += 1
+            self._q.put(ev)
 
     def events(self) -> Iterator[Event]:
         for src in (self.imu, self.camera):
@@ -56,18 +57,18 @@ class LiveRig:
                 t.start()
                 self._threads.append(t)
         while not self._stop.is_set():
-            try:
-                yield self._q.get(timeout=0.2)
-            except queue.Empty:
-                continue
+            ev = self._q.get(timeout=0.2)
+            if ev is not None:
+                yield ev
 
     def status(self) -> dict:
         return {
             "kind": "live",
             "imu": None if self.imu is None else self.imu.status(),
             "camera": None if self.camera is None else self.camera.status(),
-            "queue": self._q.qsize(),
+            "queue": len(self._q),
             "dropped": self.dropped,
+            "dropped_frames": self._q.dropped_frames,
         }
 
     def close(self) -> None:

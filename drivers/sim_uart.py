@@ -9,7 +9,6 @@ path (framing, retries, reconnects, calibration restore) end to end, at real UAR
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,7 +17,7 @@ from dataclasses import replace
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
-from drivers.sources import Event, Frame, ImuSample
+from drivers.sources import ArrivalQueue, Event, Frame, ImuSample
 
 log = logging.getLogger(__name__)
 
@@ -120,11 +119,11 @@ class SimUartRig:
         self.calibration = sim_rig.calibration
         self.tagmap = sim_rig.tagmap
         self._model = _imu_model_of(sim_rig)
-        self._q: queue.Queue = queue.Queue(maxsize=4000)
+        # a lagging pipeline loses the oldest waiting frames, never the IMU samples
+        self._q = ArrivalQueue(max_frames=4)
         self._stop = threading.Event()
         self._offset_ns: int | None = None      # sim t_ns - monotonic ns
         self._offset_ready = threading.Event()
-        self.dropped = 0
         imu_cal = self.calibration.imu
         emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed, "clock_error": clock_error,
                   "mount_axis": (imu_cal.axis_config, imu_cal.axis_sign)}
@@ -171,15 +170,13 @@ class SimUartRig:
 
     # ------------------------------------------------------------------ pumps
     def _put(self, ev) -> None:
-        """Queue ``ev``; a full queue (nobody consuming) drops events, never the end marker."""
-        while not self._stop.is_set():
-            try:
-                self._q.put(ev, timeout=0.2)
-                return
-            except queue.Full:
-                if ev is not _END:
-                    self.dropped += 1
-                    return
+        """Queue ``ev`` (never blocks: see ``ArrivalQueue``)."""
+        self._q.put(ev)
+
+    @property
+    def dropped(self) -> int:
+        """Events dropped because the consumer lagged (frames, or anything past 20000 waiting)."""
+        return self._q.dropped_frames + self._q.dropped_events
 
     def _pump_sim(self) -> None:
         try:
@@ -212,9 +209,8 @@ class SimUartRig:
     def events(self) -> Iterator[Event]:
         """Frames and UART-read IMU samples in arrival order; ends when the simulation ends."""
         while True:
-            try:
-                ev = self._q.get(timeout=0.2)
-            except queue.Empty:
+            ev = self._q.get(timeout=0.2)
+            if ev is None:
                 if self._stop.is_set():
                     return
                 continue
@@ -229,7 +225,7 @@ class SimUartRig:
         return {"source": "sim-uart", "state": sim.get("state", "running"), "camera": sim, "sim": sim,
                 "imu": self.imu.status(),
                 "emulator": self._emulator_stats(), "port": self.emulator.port,
-                "dropped": self.dropped}
+                "dropped": self.dropped, "dropped_frames": self._q.dropped_frames}
 
     def _emulator_stats(self) -> dict | None:
         try:

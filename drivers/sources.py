@@ -223,3 +223,73 @@ class RateMeter:
     def _trim(self, now: float) -> None:
         while self._t and now - self._t[0] > self._window:
             self._t.popleft()
+
+
+class ArrivalQueue:
+    """The arrival-ordered merge of a rig's IMU samples and frames, for a consumer that may lag.
+
+    A pipeline starved of CPU cannot keep up with 30 frames a second, but it can with 100 IMU
+    samples: so ``put`` never blocks and never drops a sample to make room for a frame. When
+    more than ``max_frames`` frames wait, the oldest waiting frame is dropped (a frame that
+    old is of little use to a real-time estimate, and the filter must not lose the IMU that
+    bridges it); only past ``max_events`` (a consumer stopped for minutes) does the oldest
+    event of any kind go.
+
+    Parameters
+    ----------
+    max_frames : int
+        Frames allowed to wait.
+    max_events : int
+        Events of any kind allowed to wait.
+
+    Attributes
+    ----------
+    dropped_frames, dropped_events : int
+        Frames dropped for a newer one; events (of any kind) dropped for room.
+    """
+
+    def __init__(self, max_frames: int = 4, max_events: int = 20000):
+        if max_frames < 1 or max_events < max_frames:
+            raise ValueError(f"need 1 <= max_frames <= max_events, got {max_frames}, {max_events}")
+        self.max_frames = int(max_frames)
+        self.max_events = int(max_events)
+        self._q: deque = deque()
+        self._frames = 0
+        self._cv = threading.Condition()
+        self.dropped_frames = 0
+        self.dropped_events = 0
+
+    def put(self, ev) -> None:
+        """Queue ``ev`` (a ``Frame``, an ``ImuSample``, or any marker object), without blocking."""
+        with self._cv:
+            if isinstance(ev, Frame):
+                if self._frames >= self.max_frames:
+                    for i, old in enumerate(self._q):
+                        if isinstance(old, Frame):
+                            del self._q[i]
+                            self._frames -= 1
+                            self.dropped_frames += 1
+                            break
+                self._frames += 1
+            self._q.append(ev)
+            while len(self._q) > self.max_events:
+                if isinstance(self._q.popleft(), Frame):
+                    self._frames -= 1
+                self.dropped_events += 1
+            self._cv.notify()
+
+    def get(self, timeout: float | None = None):
+        """The oldest waiting event, or None after ``timeout`` s with none."""
+        with self._cv:
+            if not self._q:
+                self._cv.wait(timeout)
+            if not self._q:
+                return None
+            ev = self._q.popleft()
+            if isinstance(ev, Frame):
+                self._frames -= 1
+            return ev
+
+    def __len__(self) -> int:
+        with self._cv:
+            return len(self._q)
