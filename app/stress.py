@@ -38,9 +38,6 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-# chi-square(3 dof) quantile with the probability of a 1-D 3-sigma interval (0.9973): a frame
-# whose NEES exceeds it is "beyond 3 sigma" (0.27 % of frames for a consistent filter)
-CHI2_3DOF_3SIGMA = 14.156
 _GAP_S = 0.025     # an IMU interval longer than this counts as a gap (2.5 chip periods)
 
 
@@ -127,7 +124,9 @@ class _Scores:
             self.reinit_reasons.append(str(flt.status().get("reinit_reason")))
 
     def summary(self) -> dict:
-        from fusion.evaluation import outage_windows
+        # a frame whose NEES passes the chi-square(3) quantile at 0.9973 is "beyond 3 sigma",
+        # as fusion.evaluation counts it
+        from fusion.evaluation import CHI2_3_3SIGMA, outage_windows
 
         err = np.array([np.nan if e is None else e for e in self.err_m], float)
         nees = np.array([np.nan if v is None else v for v in self.nees], float)
@@ -149,7 +148,7 @@ class _Scores:
             "position_max_m": round(float(err[ok].max()), 4) if ok.any() else None,
             "nees_position_mean": round(float(nv.mean()), 3) if nv.size else None,
             "nees_position_median": round(float(np.median(nv)), 3) if nv.size else None,
-            "beyond_3sigma_fraction": round(float(np.mean(nv > CHI2_3DOF_3SIGMA)), 4) if nv.size else None,
+            "beyond_3sigma_fraction": round(float(np.mean(nv > CHI2_3_3SIGMA)), 4) if nv.size else None,
             "max_error_while_tracking_m": round(float(err[tracking].max()), 4) if tracking.any() else None,
             "states": dict(Counter(s or "none" for s in self.state)),
             "reinit_count": len(self.reinit_reasons),
