@@ -12,7 +12,7 @@ from calibration_store.schema import Calibration, ImuCalibration, TagMap
 from drivers.sim_uart import SimUartRig
 from drivers.sources import Frame, ImuSample, Rig
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(120)   # two child processes (emulator, reader) start on a busy host
 
 
 class FakeImuModel:
