@@ -31,6 +31,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,7 +84,9 @@ class StressOptions:
 
 @dataclass
 class _Scores:
-    """Per-frame records of one run (live or replay)."""
+    """Per-frame records of one run (live or replay); an ``app.outputs.base.Output``.
+
+    ``reinit_reason`` is asked (rarely: at a reinitialisation) why the filter started again."""
 
     t_ns: list[int] = field(default_factory=list)
     err_m: list[float | None] = field(default_factory=list)
@@ -92,36 +95,48 @@ class _Scores:
     tags: list[bool] = field(default_factory=list)
     reinit_reasons: list[str] = field(default_factory=list)
     before_imu: int = 0
+    n_imu: int = 0
+    reinit_reason: Callable[[], str | None] = lambda: None
+    name: str = "stress-scores"
 
-    def on_frame(self, r, pipeline) -> None:
-        """``Runtime`` hook: score one ``FrameResult`` with the filter's state at the frame.
+    def start(self, context) -> None:
+        pass
+
+    def on_imu(self, sample) -> None:
+        self.n_imu += 1
+
+    def on_frame(self, frame, r) -> None:
+        """Score one ``FrameResult`` with the filter's own state and covariance at the frame.
 
         Frames before the first IMU sample reached the pipeline (the chip still booting while
         the camera already runs) are counted, not scored."""
-        from fusion.state import P_SL
-
-        if pipeline.n_imu == 0:
+        if self.n_imu == 0:
             self.before_imu += 1
             return
-        flt = pipeline.filter
-        est = getattr(r.update, "estimate", None)
-        if est is None and flt is not None:
-            est = flt.estimate_at(r.t_ns)
         self.t_ns.append(int(r.t_ns))
         self.tags.append(r.tag_pose is not None)
-        self.state.append(None if est is None else est.state)
-        if est is None or r.truth is None:
+        self.state.append(r.fused_state)
+        if r.fused_T_world_cam is None or r.truth is None:
             self.err_m.append(None)
             self.nees.append(None)
         else:
-            d = est.T_world_cam.t - r.truth.t
+            d = r.fused_T_world_cam.t - r.truth.t
             self.err_m.append(float(np.linalg.norm(d)))
+            C = r.fused_cov_position
+            if C is None and r.fused_sigma_position_m is not None:
+                C = np.diag(np.square(r.fused_sigma_position_m))
             try:
-                self.nees.append(float(d @ np.linalg.solve(est.P[P_SL, P_SL], d)))
+                self.nees.append(None if C is None else float(d @ np.linalg.solve(C, d)))
             except np.linalg.LinAlgError:
                 self.nees.append(None)
-        if getattr(r.update, "reason", None) == "reinitialized" and flt is not None:
-            self.reinit_reasons.append(str(flt.status().get("reinit_reason")))
+        if getattr(r.update, "reason", None) == "reinitialized":
+            self.reinit_reasons.append(str(self.reinit_reason()))
+
+    def health(self) -> dict:
+        return {"state": "running", "frames": len(self.t_ns)}
+
+    def close(self) -> None:
+        pass
 
     def summary(self) -> dict:
         # a frame whose NEES passes the chi-square(3) quantile at 0.9973 is "beyond 3 sigma",
@@ -170,8 +185,8 @@ class _TapRig:
         self.ended = threading.Event()
 
     def events(self):
+        from core.samples import ImuSample
         from drivers.bno055.emulator import sample_key
-        from drivers.sources import ImuSample
 
         try:
             for ev in self.rig.events():
@@ -224,7 +239,7 @@ def cpu_burners(n: int):
 def record_scenario(opts: StressOptions, path: Path) -> None:
     """Simulate the scenario (offline, as fast as it renders) into an MCAP recording."""
     from app.commands.simulate import write_sim_events
-    from app.recorder import Recorder
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
 
     sim = SimRig(opts.scenario, seed=opts.seed, duration_s=opts.duration_s, realtime=False)
@@ -244,7 +259,7 @@ def run_live(opts: StressOptions, recording: Path) -> dict:
     from app.runtime import Runtime
     from drivers.bno055.emulator import Faults
     from drivers.bno055.stamping import stamping_errors
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
     from drivers.sim_uart import SimUartRig
 
     scores = _Scores()
@@ -254,7 +269,8 @@ def run_live(opts: StressOptions, recording: Path) -> dict:
                          stamping=opts.stamping, reader_process=opts.reader_process,
                          frames=ReplayRig(recording, speed=1.0))
         tap = _TapRig(rig)
-        runtime = Runtime(tap, on_frame=scores.on_frame)
+        runtime = Runtime(tap, outputs=(scores,))
+        scores.reinit_reason = lambda: (runtime.status().get("filter") or {}).get("reinit_reason")
         stop = threading.Event()
 
         def inject_gaps() -> None:
@@ -297,21 +313,23 @@ def run_live(opts: StressOptions, recording: Path) -> dict:
 
 def run_replay(recording: Path) -> dict:
     """The recording replayed offline as fast as it goes, as ``seapose replay`` runs it."""
-    from app.pipeline import Pipeline
-    from drivers.replay import ReplayRig
-    from drivers.sources import Frame
+    from core.samples import Frame
+    from drivers.recording.replay import ReplayRig
+    from fusion.pipeline import Pipeline
 
     scores = _Scores()
     imu_t: list[int] = []
     rig = ReplayRig(recording)
     pipe = Pipeline(rig.calibration, rig.tagmap)
+    scores.reinit_reason = lambda: pipe.filter.status().get("reinit_reason")
     try:
         for ev in rig.events():
             if isinstance(ev, Frame):
-                scores.on_frame(pipe.process_frame(ev), pipe)
+                scores.on_frame(ev, pipe.process_frame(ev))
             else:
                 imu_t.append(int(ev.t_ns))
                 pipe.process_imu(ev)
+                scores.on_imu(ev)
     finally:
         rig.close()
     return {**scores.summary(), "imu": imu_stream_stats(imu_t)}

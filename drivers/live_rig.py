@@ -7,7 +7,8 @@ import threading
 from collections.abc import Iterator
 
 from calibration_store.schema import Calibration, TagMap
-from drivers.sources import ArrivalQueue, Event, FrameSource, ImuSource
+from core.samples import Event, FrameSource, ImuSource
+from drivers.sources import ArrivalQueue
 
 log = logging.getLogger(__name__)
 

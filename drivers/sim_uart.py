@@ -14,10 +14,11 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 
+from core.samples import Event, Frame, ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
-from drivers.sources import ArrivalQueue, Event, Frame, ImuSample
+from drivers.sources import ArrivalQueue
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +100,8 @@ class SimUartRig:
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
-                 isolated: bool | None = None, frames=None, clock_error: float = 0.0,
-                 stamping: str = "chip", reader_process: bool | None = None):
+                 isolated: bool | None = None, imu_hz: float = reg.FUSION_RATE_HZ, frames=None,
+                 clock_error: float = 0.0, stamping: str = "chip", reader_process: bool | None = None):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -148,9 +149,11 @@ class SimUartRig:
         if reader_process if reader_process is not None else isolated:
             from drivers.bno055.reader_process import ImuReaderProcess
 
-            self.imu = ImuReaderProcess(self.emulator.port, calibration=imu_cal, stamping=stamping)
+            self.imu = ImuReaderProcess(self.emulator.port, calibration=imu_cal, stamping=stamping,
+                                        rate_hz=imu_hz)
         else:
-            self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, stamping=stamping)
+            self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, stamping=stamping,
+                                     rate_hz=imu_hz)
         self._imu_thread = threading.Thread(target=self._pump_imu, name="sim-uart-imu", daemon=True)
         self._imu_thread.start()
 

@@ -8,7 +8,7 @@ from flask import Blueprint, abort, current_app, jsonify
 
 from app.api import get_runtime
 from app.auth import require_token
-from app.streams import _clean
+from app.openapi import operation
 from app.wizards.imu import ImuWizard, WizardError, WizardPoller
 
 log = logging.getLogger(__name__)
@@ -49,7 +49,7 @@ def _act(fn):
 @require_token
 def wizard_state():
     wiz, _ = _wizard()
-    return jsonify(_clean(wiz.state()))
+    return jsonify(wiz.state())
 
 
 @bp.post("/start")
@@ -58,7 +58,7 @@ def wizard_start():
     """Start over: clear the faces, history and straighten reference."""
     wiz, _ = _wizard()
     wiz.reset()
-    return jsonify(_clean(wiz.state()))
+    return jsonify(wiz.state())
 
 
 @bp.post("/straighten")
@@ -73,11 +73,30 @@ def wizard_straighten():
 @require_token
 def wizard_save():
     wiz, _ = _wizard()
-    return jsonify(_clean(_act(wiz.save)))
+    return jsonify(_act(wiz.save))
 
 
 @bp.post("/load")
 @require_token
 def wizard_load():
     wiz, _ = _wizard()
-    return jsonify(_clean(_act(wiz.load)))
+    return jsonify(_act(wiz.load))
+
+
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+OPENAPI_PATHS: dict = {
+    "/api/v1/wizards/imu": {"get": operation(
+        "BNO055 wizard state: steps, levels and history, faces done, attitude, warnings",
+        tag="imu wizard", op_id="getImuWizard", auth=True, codes=(503,))},
+    "/api/v1/wizards/imu/start": {"post": operation("Start the wizard over", tag="imu wizard",
+                                              op_id="startImuWizard", auth=True, codes=(503,))},
+    "/api/v1/wizards/imu/straighten": {"post": operation(
+        "Zero the displayed attitude at the current orientation", tag="imu wizard",
+        op_id="straightenImu", auth=True, codes=(409, 503))},
+    "/api/v1/wizards/imu/save": {"post": operation(
+        "Read the 22 BNO055 offsets and save them into calibration.json", tag="imu wizard",
+        op_id="saveImuCalibration", auth=True, codes=(409, 503))},
+    "/api/v1/wizards/imu/load": {"post": operation(
+        "Write the saved offsets back into the BNO055", tag="imu wizard", op_id="loadImuCalibration",
+        auth=True, codes=(409, 503))},
+}

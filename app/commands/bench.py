@@ -56,8 +56,8 @@ def add_arguments(p) -> None:
 
 
 def _frames(scenario: str, seconds: float, seed: int, water: bool | None = None):
+    from core.samples import Frame
     from drivers.sim.rig import SimRig
-    from drivers.sources import Frame
 
     rig = SimRig(scenario, seed=seed, duration_s=seconds, realtime=False, water=water)
     t0 = time.perf_counter()
@@ -78,8 +78,8 @@ def bench_render(quick: bool, seed: int) -> dict:
 def bench_detect(quick: bool, seed: int) -> dict:
     import cv2
 
-    from app.pipeline import PipelineOptions
     from fusion.detect import DetectorOptions, TagDetector
+    from fusion.pipeline import PipelineOptions
     from fusion.tag_pose import estimate_camera_pose
     from fusion.tag_tracking import TrackingDetector, TrackingOptions
 
@@ -155,10 +155,10 @@ def _true_ids(dets, T_world_cam, tags: dict, cam) -> set[int]:
 
 def bench_detect_water(quick: bool, seed: int) -> dict:
     """Recall and cost of the pipeline's detection in turbid water (see the module docstring)."""
-    from app.pipeline import Pipeline, PipelineOptions
+    from core.samples import Frame
     from drivers.sim.rig import SimRig
-    from drivers.sources import Frame
     from fusion.detect import DetectorOptions, TagDetector
+    from fusion.pipeline import Pipeline, PipelineOptions
 
     seconds, ref_every = (20.0, 3) if quick else (60.0, 2)
     new = PipelineOptions()
@@ -218,7 +218,7 @@ def bench_detect_water(quick: bool, seed: int) -> dict:
 
 
 def bench_ekf(quick: bool, seed: int) -> dict:
-    from fusion.filter import benchmark
+    from fusion.benchmark import benchmark
 
     return benchmark(n_prop=500 if quick else 2000, n_frames=100 if quick else 300)
 
@@ -231,10 +231,10 @@ def bench_uart(quick: bool, seed: int) -> dict:
 
 def bench_replay(quick: bool, seed: int, seconds: float) -> dict:
     from app.commands.simulate import write_sim_events
-    from app.pipeline import run_headless
-    from app.recorder import Recorder
-    from drivers.replay import ReplayRig
+    from drivers.recording.replay import ReplayRig
+    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
+    from fusion.pipeline import run_headless
 
     seconds = min(seconds, 15.0) if quick else seconds
     with tempfile.TemporaryDirectory(prefix="seapose-bench-") as tmp:

@@ -11,11 +11,13 @@ from dataclasses import replace
 
 import numpy as np
 
+from core.samples import ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.chip_clock import ChipClock
 from drivers.bno055.driver import BNO055, check_axis_remap
-from drivers.errors import CalibrationRejected, ChipReset, DriverError, ReplyTimeout, TransportError
-from drivers.sources import ImuSample, RateMeter
+from drivers.bno055.errors import CalibrationRejected, ChipReset
+from drivers.errors import DriverError, ReplyTimeout, TransportError
+from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -59,14 +61,16 @@ class LiveImuSource:
     calibration : ImuCalibration or None
         Offsets (``bno055_offsets``, may be None) and axis map to restore on every (re)connect.
     rate_hz : float
-        The chip's nominal output rate (its fusion runs at 100 Hz).
+        Samples delivered per second: with ``"chip"`` stamping the chip's own 100 Hz grid
+        thinned to at most this rate (every sample at 100 or more), with ``"arrival"`` the
+        poll rate.
     stamping : {"chip", "arrival"}
         ``"chip"``: new samples only, stamped on the chip's grid. ``"arrival"``: one sample per
         poll at ``rate_hz``, stamped when its bytes arrived (repeats and misses included; the
         behaviour before the chip clock, kept to measure it against).
     poll_hz : float or None
-        Reads per second with ``"chip"`` stamping (None: twice ``rate_hz``; the UART allows
-        about 190 bursts/s at 115200 baud).
+        Reads per second with ``"chip"`` stamping (None: twice the chip's 100 Hz; the UART
+        allows about 190 bursts/s at 115200 baud).
     queue_size : int
         Samples kept for ``read``; the oldest are dropped (and counted) when nobody reads.
     driver : BNO055 or None
@@ -81,16 +85,18 @@ class LiveImuSource:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         if stamping not in STAMPING:
             raise ValueError(f"stamping must be one of {STAMPING}, got {stamping!r}")
-        poll_hz = 2.0 * float(rate_hz) if poll_hz is None else float(poll_hz)
-        if stamping == "chip" and not poll_hz > rate_hz:
-            raise ValueError(f"poll_hz must exceed rate_hz ({rate_hz}) to see every sample, got {poll_hz!r}")
+        poll_hz = 2.0 * reg.FUSION_RATE_HZ if poll_hz is None else float(poll_hz)
+        if stamping == "chip" and not poll_hz > reg.FUSION_RATE_HZ:
+            raise ValueError(f"poll_hz must exceed the chip's {reg.FUSION_RATE_HZ:g} Hz to see every sample, "
+                             f"got {poll_hz!r}")
         _check_calibration(calibration)
         self.port = port
         self.rate_hz = float(rate_hz)
         self.stamping = stamping
         self.poll_hz = poll_hz if stamping == "chip" else self.rate_hz
         byte_s = reg.byte_time_s(baudrate)
-        self.clock = ChipClock(self.rate_hz, request_s=4 * byte_s, reply_s=(2 + reg.BURST_LEN) * byte_s)
+        self.clock = ChipClock(reg.FUSION_RATE_HZ, request_s=4 * byte_s, reply_s=(2 + reg.BURST_LEN) * byte_s)
+        self._next_delivery_ns: int | None = None     # thinning the grid to rate_hz
         self._prev_outputs: bytes | None = None
         self._dither = random.Random(0x5EA)
         self._driver = driver if driver is not None else BNO055(
@@ -107,7 +113,7 @@ class LiveImuSource:
         self._reapply = False
         self.counters = {"samples": 0, "dropped": 0, "read_failures": 0, "chip_resets": 0,
                          "transport_errors": 0, "reconnects": 0, "open_failures": 0,
-                         "repeats": 0, "missed_samples": 0, "gaps": 0}
+                         "repeats": 0, "missed_samples": 0, "gaps": 0, "thinned": 0}
         self.longest_gap_s = 0.0
         self._thread = threading.Thread(target=self._run, name="bno055-live", daemon=True)
         self._thread.start()
@@ -347,6 +353,12 @@ class LiveImuSource:
                 self.counters["gaps"] += 1
                 log.debug("BNO055 on %s: %d samples missed (%.0f ms gap)", self.port, st.missed, gap_s * 1e3)
             self.longest_gap_s = max(self.longest_gap_s, gap_s)
+        if self.rate_hz < reg.FUSION_RATE_HZ:
+            # fewer samples asked than the chip makes: every n-th slot (half a slot of slack)
+            if self._next_delivery_ns is not None and st.t_ns < self._next_delivery_ns:
+                self.counters["thinned"] += 1
+                return
+            self._next_delivery_ns = st.t_ns + int(1e9 / self.rate_hz - 0.5e9 / reg.FUSION_RATE_HZ)
         self._push(replace(sample, t_ns=st.t_ns))
 
     def _push(self, sample: ImuSample) -> None:

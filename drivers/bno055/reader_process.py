@@ -27,10 +27,10 @@ import sys
 import threading
 import time
 
+from core.samples import ImuSample
 from drivers.bno055 import registers as reg
 from drivers.bno055.live import LiveImuSource, _check_calibration
 from drivers.errors import DriverError, TransportError
-from drivers.sources import ImuSample
 
 log = logging.getLogger(__name__)
 

@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
+from core.samples import ImuSample
 from drivers.bno055.emulator import EmulatorProcess, Faults, sample_key
-from drivers.sources import ImuSample
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,8 @@ import threading
 import numpy as np
 import pytest
 
-from drivers.sources import ArrivalQueue, Frame, ImuSample
+from core.samples import Frame, ImuSample
+from drivers.sources import ArrivalQueue
 
 
 def imu(t: int) -> ImuSample:

@@ -10,9 +10,9 @@ import bno055_fixtures as fx
 import pytest
 
 from calibration_store.schema import ImuCalibration
+from core.samples import ImuSource
 from drivers.bno055.reader_process import ImuReaderProcess
 from drivers.errors import DriverError
-from drivers.sources import ImuSource
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -8,11 +8,11 @@ import time
 import bno055_fixtures as fx
 import pytest
 
+from core.samples import ImuSample
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, Faults, sample_key
 from drivers.bno055.stamping import measure_stamping, stamping_errors
-from drivers.sources import ImuSample
 
 pytestmark = pytest.mark.timeout(90)
 
