@@ -9,7 +9,6 @@ path (framing, retries, reconnects, calibration restore) end to end, at real UAR
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -20,6 +19,7 @@ from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, EmulatorProcess, Faults
 from drivers.bno055.live import LiveImuSource
 from drivers.sim.gestures import GESTURES, Gesture, duration_s
+from drivers.sources import ArrivalQueue
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,18 @@ class SimUartRig:
     self_calibrate : bool
         The emulated chip calibrates itself from the motions it senses (levels 0 at power-on;
         ``Bno055Emulator(self_calibrate=True)``); False: it reports the simulated IMU's levels.
+    frames : Rig or None
+        Where the frames come from instead of the simulated rig's renderer: a recording of the
+        same scenario and seed replayed in real time (``ReplayRig(path, speed=1.0)``), so that
+        rendering does not load the CPU under test (``app.stress``); its IMU samples are
+        dropped like the simulated rig's. Closed with this rig.
+    clock_error : float
+        The emulated chip's oscillator error (``Bno055Emulator``; 0.01: 1 % fast).
+    stamping : {"chip", "arrival"}
+        How the live source stamps its samples (``LiveImuSource``).
+    reader_process : bool or None
+        Run the live source in a process of its own (``ImuReaderProcess``), so that the
+        server's threads cannot starve its polling of the GIL. None: when ``isolated``.
     isolated : bool or None
         Run the emulator in its own process (``EmulatorProcess``), as the chip is its own
         hardware and the server's threads would otherwise starve it. None: isolated unless a
@@ -101,14 +113,15 @@ class SimUartRig:
     Attributes
     ----------
     emulator : Bno055Emulator
-    imu : LiveImuSource
+    imu : LiveImuSource or ImuReaderProcess
     """
 
     def __init__(self, scenario: str = "tank", seed: int = 0, realtime: bool = True,
                  duration_s: float | None = None, *, calibration=None,
                  boot_s: float = reg.POWER_ON_S, faults: Faults | None = None, sim_rig=None,
                  isolated: bool | None = None, imu_hz: float = reg.FUSION_RATE_HZ,
-                 self_calibrate: bool = True):
+                 self_calibrate: bool = True, frames=None, clock_error: float = 0.0,
+                 stamping: str = "chip", reader_process: bool | None = None):
         if not realtime:
             log.warning("sim-uart: the UART path runs in real time; ignoring realtime=False")
         if isolated is None:
@@ -127,16 +140,17 @@ class SimUartRig:
 
             sim_rig.board_scene = BoardScene(sim_rig.calibration.camera, seed=seed)
         self._sim = sim_rig
+        self._frames = frames
         self.calibration = sim_rig.calibration
         self.tagmap = sim_rig.tagmap
         self._model = _imu_model_of(sim_rig)
-        self._q: queue.Queue = queue.Queue(maxsize=4000)
+        # a lagging pipeline loses the oldest waiting frames, never the IMU samples
+        self._q = ArrivalQueue(max_frames=4)
         self._stop = threading.Event()
         self._offset_ns: int | None = None      # sim t_ns - monotonic ns
         self._offset_ready = threading.Event()
-        self.dropped = 0
         imu_cal = self.calibration.imu
-        emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed,
+        emu_kw = {"boot_s": boot_s, "faults": faults, "seed": seed, "clock_error": clock_error,
                   "mount_axis": (imu_cal.axis_config, imu_cal.axis_sign), "self_calibrate": self_calibrate}
         self._isolated = isolated
         self._gesture: tuple[str, int] | None = None
@@ -159,29 +173,40 @@ class SimUartRig:
             log.warning("sim-uart: no event from the simulated rig in 2 s; using the monotonic clock")
         if isolated:
             self.emulator.set_motion_attr("offset_ns", int(self._offset_ns or 0))
-        self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, rate_hz=imu_hz)
+        if reader_process if reader_process is not None else isolated:
+            from drivers.bno055.reader_process import ImuReaderProcess
+
+            self.imu = ImuReaderProcess(self.emulator.port, calibration=imu_cal, stamping=stamping,
+                                        rate_hz=imu_hz)
+        else:
+            self.imu = LiveImuSource(self.emulator.port, calibration=imu_cal, stamping=stamping,
+                                     rate_hz=imu_hz)
         self._imu_thread = threading.Thread(target=self._pump_imu, name="sim-uart-imu", daemon=True)
         self._imu_thread.start()
 
     # ------------------------------------------------------------------ clocks
+    @property
+    def clock_offset_ns(self) -> int:
+        """Simulation time minus monotonic time, ns: IMU samples are read on the monotonic
+        clock and handed out on the simulation's (add it to the emulator's chip times)."""
+        return int(self._offset_ns or 0)
+
     def _sim_ns(self, mono_ns: int) -> int:
         return mono_ns + (self._offset_ns or 0)
 
     # ------------------------------------------------------------------ pumps
     def _put(self, ev) -> None:
-        """Queue ``ev``; a full queue (nobody consuming) drops events, never the end marker."""
-        while not self._stop.is_set():
-            try:
-                self._q.put(ev, timeout=0.2)
-                return
-            except queue.Full:
-                if ev is not _END:
-                    self.dropped += 1
-                    return
+        """Queue ``ev`` (never blocks: see ``ArrivalQueue``)."""
+        self._q.put(ev)
+
+    @property
+    def dropped(self) -> int:
+        """Events dropped because the consumer lagged (frames, or anything past 20000 waiting)."""
+        return self._q.dropped_frames + self._q.dropped_events
 
     def _pump_sim(self) -> None:
         try:
-            for ev in self._sim.events():
+            for ev in (self._frames if self._frames is not None else self._sim).events():
                 if self._offset_ns is None:
                     self._offset_ns = int(ev.t_ns) - time.monotonic_ns()
                     self._offset_ready.set()
@@ -239,9 +264,8 @@ class SimUartRig:
     def events(self) -> Iterator[Event]:
         """Frames and UART-read IMU samples in arrival order; ends when the simulation ends."""
         while True:
-            try:
-                ev = self._q.get(timeout=0.2)
-            except queue.Empty:
+            ev = self._q.get(timeout=0.2)
+            if ev is None:
                 if self._stop.is_set():
                     return
                 continue
@@ -256,7 +280,7 @@ class SimUartRig:
         return {"source": "sim-uart", "state": sim.get("state", "running"), "camera": sim, "sim": sim,
                 "imu": self.imu.status(),
                 "emulator": self._emulator_stats(), "port": self.emulator.port,
-                "dropped": self.dropped}
+                "dropped": self.dropped, "dropped_frames": self._q.dropped_frames}
 
     def _emulator_stats(self) -> dict | None:
         try:
@@ -273,6 +297,8 @@ class SimUartRig:
             self.emulator.stop()
             try:
                 self._sim.close()
+                if self._frames is not None:
+                    self._frames.close()
             finally:
                 self._sim_thread.join(timeout=2.0)
                 self._imu_thread.join(timeout=2.0)

@@ -13,7 +13,7 @@ from core.samples import Frame, ImuSample
 from drivers.sim_uart import SimUartRig
 from drivers.sources import Rig
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(120)   # two child processes (emulator, reader) start on a busy host
 
 
 class FakeImuModel:
