@@ -1,15 +1,16 @@
-"""``/api/v1/wizards/imu/...``: the BNO055 calibration wizard (every route needs the token)."""
+"""``/api/v1/wizards/imu/...``: the BNO055 calibration wizard (reads are open; actions need the token)."""
 
 from __future__ import annotations
 
 import logging
 
-from flask import Blueprint, abort, current_app, jsonify
+from flask import Blueprint, abort, current_app, jsonify, request
 
 from app.api import get_runtime
 from app.auth import require_token
 from app.openapi import operation
 from app.wizards.imu import ImuWizard, WizardError, WizardPoller
+from drivers.sim.gestures import GESTURES
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,6 @@ def _act(fn):
 
 
 @bp.get("")
-@require_token
 def wizard_state():
     wiz, _ = _wizard()
     return jsonify(wiz.state())
@@ -83,11 +83,23 @@ def wizard_load():
     return jsonify(_act(wiz.load))
 
 
+@bp.post("/sim/motion")
+@require_token
+def wizard_sim_motion():
+    """Simulation: the emulated BNO055 senses a hand motion (still, figure8, faces) or the dive again."""
+    wiz, _ = _wizard()
+    body = request.get_json(silent=True)
+    motion = body.get("motion") if isinstance(body, dict) else None
+    if not isinstance(motion, str):
+        abort(400, description="send {\"motion\": \"still\" | \"figure8\" | \"faces\" | \"dive\"}")
+    return jsonify(_act(lambda: wiz.move(motion)))
+
+
 # This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
 OPENAPI_PATHS: dict = {
     "/api/v1/wizards/imu": {"get": operation(
         "BNO055 wizard state: steps, levels and history, faces done, attitude, warnings",
-        tag="imu wizard", op_id="getImuWizard", auth=True, codes=(503,))},
+        tag="imu wizard", op_id="getImuWizard", codes=(503,))},
     "/api/v1/wizards/imu/start": {"post": operation("Start the wizard over", tag="imu wizard",
                                               op_id="startImuWizard", auth=True, codes=(503,))},
     "/api/v1/wizards/imu/straighten": {"post": operation(
@@ -99,4 +111,10 @@ OPENAPI_PATHS: dict = {
     "/api/v1/wizards/imu/load": {"post": operation(
         "Write the saved offsets back into the BNO055", tag="imu wizard", op_id="loadImuCalibration",
         auth=True, codes=(409, 503))},
+    "/api/v1/wizards/imu/sim/motion": {"post": operation(
+        "Simulated rigs: the emulated BNO055 senses a hand motion (still, figure8, faces) or the dive again",
+        tag="imu wizard", op_id="simulateImuMotion", auth=True, codes=(400, 409, 503),
+        body={"required": True, "content": {"application/json": {"schema": {
+            "type": "object", "required": ["motion"], "additionalProperties": False,
+            "properties": {"motion": {"type": "string", "enum": [*GESTURES, "dive"]}}}}}})},
 }

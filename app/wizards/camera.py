@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from app.overlay import draw_text
 from app.wizards import save_calibration_parts
 from app.wizards.camera_guidance import CoverageGoal, assess, draw_view
 from calibration_store.schema import Calibration, CameraCalibration
@@ -170,6 +171,9 @@ class CameraWizard:
             self._result, self._result_ids, self._error, self._saved = None, [], None, None
             self._undistort_maps = None
             self._state = "collecting"
+            scene = self._scene()
+            if scene is not None:  # a simulated rig: show it the board the session asks for
+                scene.enter(self._board)
             log.info("camera wizard started: %s", self._board.to_dict())
             if worker:
                 self._start_worker()
@@ -196,10 +200,36 @@ class CameraWizard:
             self._result = None
             log.info("camera wizard cancelled (calibration unchanged)")
         self._stop_worker()
+        self._leave_scene()
         return self.status()
 
     def close(self) -> None:
         self._stop_worker()
+        self._leave_scene()
+
+    # -- the simulated board (simulated rigs only) -------------------------------------------
+    def _scene(self):
+        """The rig's simulated checkerboard (``drivers.sim_board.BoardScene``), or None on hardware."""
+        return getattr(getattr(self.runtime, "rig", None), "board_scene", None)
+
+    def _leave_scene(self) -> None:
+        scene = self._scene()
+        if scene is not None:
+            scene.leave()
+
+    def move_board(self, place: str, tilt: str, distance: str) -> dict:
+        """Simulation: hold the simulated board at ``place``, tilted ``tilt``, at ``distance``."""
+        scene = self._scene()
+        if scene is None:
+            raise WizardError("this source has no simulated board: show a real one to the camera", 404)
+        with self._lock:
+            if self._state != "collecting":
+                raise WizardError(f"the board is shown only while collecting views, state is {self._state!r}")
+        try:
+            scene.move(place, tilt, distance)
+        except ValueError as exc:
+            raise WizardError(str(exc), 400) from None
+        return self.status()
 
     def _start_worker(self) -> None:
         if self._worker is not None and self._worker.is_alive():
@@ -338,6 +368,7 @@ class CameraWizard:
                 "result": None if self._result is None else self._result_dict(),
                 "saved": self._saved,
                 "error": self._error,
+                "simulated_board": None if self._scene() is None else self._scene().status(),
                 "options": {"max_edge_width_px": self.options.max_edge_width_px,
                             "max_motion_px": self.options.max_motion_px,
                             "novelty_l1": self.options.novelty_l1},
@@ -373,10 +404,7 @@ class CameraWizard:
         img = draw_view(frame.image, view, self._board, ok_colour=ok)
         if last:
             colour = (0, 200, 0) if last.get("accepted") else (0, 140, 255)
-            cv2.putText(img, last["reason"][:70], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
-                        cv2.LINE_AA)
-            cv2.putText(img, last["reason"][:70], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
-                        cv2.LINE_AA)
+            draw_text(img, last["reason"][:70], (8, 20), 0.5, colour)
         return _jpeg(img)
 
     def undistorted_jpeg(self) -> bytes | None:
@@ -471,5 +499,6 @@ class CameraWizard:
             self._saved = {"path": None if path is None else str(path), "saved_at": new.saved_at,
                            "persisted": path is not None}
             self._state = "accepted"
+            self._leave_scene()
             log.info("camera wizard: accepted (rms %.3f px) -> %s", r.rms_px, path or "memory only")
             return self.status()
