@@ -16,6 +16,8 @@ the others' numbers:
   baud (burst read, with 2 % injected 0x07, and the per-vector baseline);
 - ``replay``: a simulated tank recording replayed headless, speed-up over real time on
   every CPU and on one (pinned, where the OS allows), and the EKF's accuracy;
+- ``serve`` (only with ``--only serve``): CPU per frame of ``seapose serve`` on a tank recording with
+  0, 1 and 3 dashboards against ``seapose replay`` on the same file (``app.servebench``);
 - ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s.
 """
 
@@ -38,11 +40,13 @@ PARTS = ("render", "detect", "detect_water", "ekf", "uart", "replay")
 def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--only", default=",".join(PARTS),
-                   help=f"comma-separated parts to run (default: {','.join(PARTS)}; also: load)")
+                   help=f"comma-separated parts to run (default: {','.join(PARTS)}; also: serve, load)")
     p.add_argument("--quick", action="store_true", help="shorter runs (less precise)")
     p.add_argument("--load", action="store_true", help="also run the 60 s server load test")
     p.add_argument("--replay-seconds", type=float, default=60.0, help="length of the replayed recording")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--recording", type=Path, default=None,
+                   help="serve part: a tank recording to use instead of simulating one")
 
 
 def _frames(scenario: str, seconds: float, seed: int, water: bool | None = None):
@@ -263,6 +267,12 @@ def _on_one_cpu(fn):
         os.sched_setaffinity(0, before)
 
 
+def bench_serve(quick: bool, seed: int, recording: Path | None = None) -> dict:
+    from app.servebench import run_serve_bench
+
+    return run_serve_bench(quick, seed, recording=recording)
+
+
 def bench_load(quick: bool, seed: int) -> dict:
     from app.loadtest import run_benchmark
 
@@ -273,12 +283,12 @@ def run(args) -> int:
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
     if args.load and "load" not in parts:
         parts.append("load")
-    unknown = [p for p in parts if p not in (*PARTS, "load")]
+    unknown = [p for p in parts if p not in (*PARTS, "serve", "load")]
     if unknown:
-        print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, 'load']}"}))
+        print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, 'serve', 'load']}"}))
         return 2
     funcs = {"render": bench_render, "detect": bench_detect, "detect_water": bench_detect_water,
-             "ekf": bench_ekf, "uart": bench_uart, "load": bench_load}
+             "ekf": bench_ekf, "uart": bench_uart, "load": bench_load, "serve": bench_serve}
     out: dict = {"machine": _machine()}
     failed = False
     for part in parts:
@@ -286,6 +296,8 @@ def run(args) -> int:
         try:
             if part == "replay":
                 out[part] = bench_replay(args.quick, args.seed, args.replay_seconds)
+            elif part == "serve":
+                out[part] = bench_serve(args.quick, args.seed, args.recording)
             else:
                 out[part] = funcs[part](args.quick, args.seed)
         except Exception as exc:  # noqa: BLE001 - one failing part must not hide the others
