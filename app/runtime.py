@@ -71,6 +71,13 @@ class Subscription:
         self.close()
 
 
+class Message(dict):
+    """A published payload: one dict shared by every subscriber, whose SSE encoding
+    (``app.streams.sse_message``) is kept on it, so it is encoded once, not once per client."""
+
+    sse_body: str | None = None
+
+
 class Broadcaster:
     """Fan-out of named events to any number of subscribers."""
 
@@ -97,8 +104,11 @@ class Broadcaster:
     def publish(self, name: str, payload: dict) -> None:
         with self._lock:
             subs = list(self._subs)
+        if not subs:
+            return
+        message = payload if payload is None or isinstance(payload, Message) else Message(payload)
         for s in subs:
-            s.put((name, payload))
+            s.put((name, message))
 
 
 @dataclass(frozen=True)

@@ -169,7 +169,12 @@ def sse_message(event: str, data: dict, event_id: int | None = None) -> bytes:
     head = f"event: {event}\n"
     if event_id is not None:
         head += f"id: {event_id}\n"
-    body = json.dumps(json_safe(data), separators=(",", ":"), allow_nan=False)
+    # A payload published to many subscribers (``app.runtime.Message``) is encoded once for all.
+    body = getattr(data, "sse_body", None)
+    if body is None:
+        body = json.dumps(json_safe(data), separators=(",", ":"), allow_nan=False)
+        if hasattr(data, "sse_body"):
+            data.sse_body = body
     return (head + f"data: {body}\n\n").encode()
 
 

@@ -42,8 +42,10 @@ class SseOutput:
         """Nothing to set up: the payloads come from the runtime's snapshot."""
 
     def on_imu(self, sample: ImuSample) -> None:
-        now = time.monotonic()
         bus = self.runtime.bus
+        if not bus.n_subscribers:
+            return  # no browser listens: no payload is built for nobody
+        now = time.monotonic()
         if now - self._t["imu"] >= self.imu_period_s:
             self._t["imu"] = now
             bus.publish("imu", self.runtime.snapshot()["imu"])
@@ -54,6 +56,8 @@ class SseOutput:
             self.stats.sent("pose")
 
     def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        if not self.runtime.bus.n_subscribers:
+            return
         self.runtime.bus.publish("detections", self.runtime.detections_event())
         self.stats.sent("detections")
 

@@ -21,6 +21,7 @@ from fusion.pipeline import FrameResult
 
 log = logging.getLogger(__name__)
 
+UNWATCHED_TRACK_HZ = 5.0  # fused poses kept a second for the trajectory while no browser looks
 COLORS = {"fused": (30, 110, 255), "tag": (255, 140, 0), "truth": (40, 180, 60)}
 
 
@@ -108,6 +109,8 @@ class Viz3D:
         # latest Pose of each kind, and T_world_imu of the fused estimate
         self._poses: dict[str, Pose | None] = {"fused": None, "tag": None, "truth": None, "imu": None}
         self._t_fused = 0.0
+        # whether a browser has the view open (set by the drawing thread): nothing is drawn for nobody
+        self._watched = False
 
     # -- the output protocol (pipeline thread) ----------------------------------------------
     def open(self) -> None:
@@ -126,7 +129,9 @@ class Viz3D:
 
     def on_imu(self, sample: ImuSample) -> None:
         now = time.monotonic()
-        if now - self._t_fused < 1.0 / self.rate_hz or self.context is None:
+        # unwatched, the fused pose only feeds the trajectory: a few points a second are enough
+        rate = self.rate_hz if self._watched else min(self.rate_hz, UNWATCHED_TRACK_HZ)
+        if now - self._t_fused < 1.0 / rate or self.context is None:
             return
         self._t_fused = now
         est = self.context.estimate()
@@ -246,6 +251,11 @@ class Viz3D:
             if pq is not None:
                 self.tracks[k].add(pq[0])
         s = self.server
+        # The trajectories keep growing (a browser opened later sees them whole), but scene updates
+        # are serialised and queued by viser even for no client: skip them until one connects.
+        self._watched = bool(s.get_clients())
+        if not self._watched:
+            return
         with s.atomic():
             cam_pose = poses["fused"] or poses["tag"]
             show_cam = cam_pose is not None and self.cb["camera"].value

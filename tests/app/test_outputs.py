@@ -145,6 +145,7 @@ def test_runtime_feeds_outputs_and_reports_one_health_line_each(sim_rig):
     rt = build_runtime(Config(), rig)
     probe = Probe()
     rt.add_output(probe)
+    sub = rt.bus.subscribe(maxlen=1000)  # a browser listens: the SSE output publishes
     rt.start()
     deadline = time.monotonic() + 120
     while rt.status()["state"] != "ended" and time.monotonic() < deadline:
@@ -159,6 +160,20 @@ def test_runtime_feeds_outputs_and_reports_one_health_line_each(sim_rig):
     assert st["outputs"]["probe"] == {"state": "running", "frames": 30, "call_failures": 1}
     assert set(st["outputs"]) == {"sse", "probe"}
     assert st["outputs"]["sse"]["counts"]["detections"] == 30
+    sub.close()
+
+
+def test_sse_output_builds_nothing_for_nobody(sim_rig):
+    rt = build_runtime(Config(), sim_rig(duration_s=1.0))
+    rt.start()
+    deadline = time.monotonic() + 120
+    while rt.status()["state"] != "ended" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    st = rt.status()
+    rt.stop()
+    assert st["state"] == "ended" and st["rates"] is not None
+    assert st["outputs"]["sse"]["counts"] == {}  # no subscriber: no imu, pose or detections payload
+    assert rt.snapshot()["fused"] is not None  # REST /pose is kept up all the same
 
 
 def test_tum_output_writes_the_lines_of_the_headless_run(sim_rig, tmp_path):
@@ -178,11 +193,15 @@ def test_queued_output_refuses_a_queue_of_nothing():
 
 
 def test_the_3d_view_is_an_output_fed_by_the_runtime(sim_rig, port):
+    import viser
+    from websockets.sync.client import connect
+
     from app.compose import open_viz3d
     from app.config import load_config
+    from app.servebench import viser_hello
 
     cfg = load_config(overrides={"server.viser_port": port, "outputs.viz3d.rate_hz": 20})
-    rt = build_runtime(cfg, sim_rig(duration_s=3.0, realtime=True))
+    rt = build_runtime(cfg, sim_rig(duration_s=120.0, realtime=True))
     viz = open_viz3d(cfg, rt)
     assert viz is not None and viz.port == port and viz in rt.outputs
     rt.start()
@@ -190,10 +209,18 @@ def test_the_3d_view_is_an_output_fed_by_the_runtime(sim_rig, port):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not (len(viz.tracks["fused"]) and len(viz.tracks["tag"])):
             time.sleep(0.1)
-        h = rt.status()["outputs"]["viz3d"]
+        unwatched = rt.status()["outputs"]["viz3d"]
+        # a browser opens the view: the scene is updated from then on
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+            ws.send(viser_hello())
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not viz.updates:
+                time.sleep(0.05)
+            h = rt.status()["outputs"]["viz3d"]
     finally:
         rt.stop()
     assert len(viz.tracks["fused"]) >= 1 and len(viz.tracks["tag"]) >= 1  # poses reached the view
+    assert unwatched["state"] == "running" and unwatched["counts"].get("updates", 0) == 0  # nobody looked
     assert h["state"] == "running" and h["counts"]["updates"] >= 1 and h["errors"] == 0
     assert viz.health()["state"] == "stopped"  # the runtime closed it
 

@@ -44,6 +44,24 @@ def test_sse_message_format_and_nan():
     assert json.loads(data) == {"x": None, "y": [1.0, None]}
 
 
+def test_a_published_payload_is_encoded_once_for_every_subscriber():
+    bus = Broadcaster()
+    subs = [bus.subscribe(4) for _ in range(3)]
+    bus.publish("pose", {"x": 1.5})
+    items = [s.get(0.0) for s in subs]
+    assert all(it[1] is items[0][1] for it in items)  # one shared message
+    first = sse_message("pose", items[0][1], 1)
+    assert items[0][1].sse_body == '{"x":1.5}'
+    items[0][1].sse_body = '{"x":"kept"}'  # the others reuse the stored encoding
+    assert sse_message("pose", items[1][1], 2).endswith(b'data: {"x":"kept"}\n\n')
+    assert first.endswith(b'data: {"x":1.5}\n\n')
+    bus.publish("pose", {"x": 2.0})
+    for s in subs:
+        s.close()
+    bus.publish("pose", {"x": 3.0})  # nobody listens: nothing is queued
+    assert bus.n_subscribers == 0
+
+
 def test_sse_coalesces_per_name_and_drops_oldest():
     bus = Broadcaster()
     stop = threading.Event()
