@@ -173,6 +173,8 @@ class Runtime:
         self._rate = {"imu": RateMeter(), "frames": RateMeter()}
         self._truth_err: dict | None = None
         self._last_tag_t = None
+        self._imu_latest: ImuSample | None = None
+        self._imu_record: tuple[ImuSample, dict] | None = None
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self) -> None:
@@ -271,8 +273,8 @@ class Runtime:
         self._publish_status()
 
     def _on_imu(self, sample: ImuSample) -> None:
-        with self._lock:
-            self._snap["imu"] = sample.to_record()
+        # kept as it came: converted to its JSON record only when someone reads it
+        self._imu_latest = sample
         # The fused estimate is built at ``fused_hz`` (or when an output asks), not at the IMU rate
         # for nobody.
         now = time.monotonic()
@@ -366,7 +368,18 @@ class Runtime:
     def snapshot(self) -> dict:
         """Latest values, JSON-ready: fused, pose (tag-only), imu, detections, truth, frame, update."""
         with self._lock:
-            return dict(self._snap)
+            snap = dict(self._snap)
+        snap["imu"] = self.imu_record()
+        return snap
+
+    def imu_record(self) -> dict | None:
+        """The latest IMU sample as its JSON record (converted once per sample, on demand)."""
+        sample, cached = self._imu_latest, self._imu_record
+        if sample is None:
+            return None
+        if cached is None or cached[0] is not sample:
+            cached = self._imu_record = (sample, sample.to_record())
+        return cached[1]
 
     def latest_frame(self) -> tuple[Frame, list[Detection]] | None:
         with self._frame_cv:
@@ -393,7 +406,7 @@ class Runtime:
         warnings = []
         if self.calibration_error:
             warnings.append(f"calibration file refused, running on defaults: {self.calibration_error}")
-        imu = self._snap.get("imu")
+        imu = self.imu_record()
         if imu and min(imu["calib"].values()) < 2:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if no_tag_s is not None and no_tag_s > 5:

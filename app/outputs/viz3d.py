@@ -233,7 +233,8 @@ class Viz3D:
                     log.exception("3D view update failed")
                 self.stats.failed(exc)
                 self._stop.wait(1.0)
-            next_t += period
+            # nobody looking: wake only as often as the trajectories take points
+            next_t += period if self._watched else max(period, 1.0 / UNWATCHED_TRACK_HZ)
             delay = next_t - time.monotonic()
             if delay < 0:
                 next_t = time.monotonic()
