@@ -48,7 +48,7 @@ def _by_name(before: dict[int, float], after: dict[int, float], names: dict[int,
         dt = t1 - before.get(tid, 0.0)
         if dt <= 0:
             continue
-        name = names.get(tid, "other (native)")
+        name = names.get(tid, "native")  # a thread Python did not start (a library's)
         # numbered pool threads (waitress-0, ThreadPoolExecutor-0_1, Thread-3 (...)) count as one
         key = name.split(" (")[0].rstrip("0123456789_-") or name
         out[key] = out.get(key, 0.0) + dt
