@@ -30,6 +30,7 @@ from core.samples import Frame, ImuSample
 from drivers.sources import RateMeter, Rig
 from fusion.detect import Detection
 from fusion.pipeline import FrameResult, Pipeline, PipelineOptions
+from fusion.tag_residuals import moved_tag_warning
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +164,9 @@ class Runtime:
         self._detections_event: dict | None = None
         self._snap: dict = {"pose": None, "fused": None, "imu": None, "detections": [], "truth": None}
         self._recorder: RecorderOutput | None = None
+        self._recording_lock = threading.Lock()  # start / stop of the one recording
+        # called (path, final status) after a recording is finished: e.g. the listing's index
+        self.recording_stopped_hooks: list = []
         # replaced whole (never changed in place), so the pipeline thread iterates a stable tuple
         self._outputs: tuple[Output, ...] = tuple(outputs)
         self._output_errors: dict[str, int] = {}
@@ -411,6 +415,9 @@ class Runtime:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if no_tag_s is not None and no_tag_s > 5:
             warnings.append(f"no tags seen for {no_tag_s:.0f} s")
+        tags = _safe(self._pipeline.tag_residuals.status)
+        for suspect in (tags or {}).get("suspect_moved", []):
+            warnings.append(moved_tag_warning(suspect))
         return {
             "state": self._state,
             "uptime_s": round(time.time() - self.started_at, 1),
@@ -424,6 +431,7 @@ class Runtime:
             "errors": list(self._errors),
             "last_tag_s_ago": no_tag_s,
             "truth_error": self._truth_err,
+            "tags": tags,
             "subscribers": self.bus.n_subscribers,
             "outputs": self.outputs_health(),
             "warnings": warnings,
@@ -463,7 +471,9 @@ class Runtime:
         """Put ``calibration`` in force (and save it through the store, atomically, with history)."""
         path = None
         if save and self.store is not None:
-            path = self.store.save(calibration)
+            # in force as written: with its saved_at stamp (status shows it)
+            calibration = self.store.save_value(calibration)
+            path = self.store.path
         optics_changed = (calibration.camera.to_dict() != self.calibration.camera.to_dict()
                           or calibration.extrinsics.to_dict() != self.calibration.extrinsics.to_dict())
         self.calibration = calibration
@@ -486,25 +496,41 @@ class Runtime:
             self._call(out, "start", context)
 
     def start_recording(self, path: str | Path) -> dict:
-        """Start the recorder output on ``path`` (``RecorderError`` if it cannot)."""
+        """Start the recorder output on ``path`` (``RuntimeError`` if one runs; ``RecorderError`` if it
+        cannot start).
+
+        Check and start are one step under a lock: of parallel starts exactly one records and
+        the others create nothing.
+        """
         from drivers.recording.writer import Recorder
 
-        if self._recorder is not None and not self._recorder.active:
-            self.stop_recording()  # it stopped on its own (disk low, write error): clear it
-        if self._recorder is not None:
-            raise RuntimeError("a recording is already running")
-        rec = RecorderOutput(Recorder(Path(path), self.calibration, self.tagmap,
-                                      min_free_bytes=self.options.recording_min_free_bytes))
-        self._recorder = rec
-        self.add_output(rec)
-        return self.recording_status()
+        with self._recording_lock:
+            if self._recorder is not None and not self._recorder.active:
+                self._stop_recording_locked()  # it stopped on its own (disk low, write error): clear it
+            if self._recorder is not None:
+                raise RuntimeError("a recording is already running")
+            rec = RecorderOutput(Recorder(Path(path), self.calibration, self.tagmap,
+                                          min_free_bytes=self.options.recording_min_free_bytes))
+            self._recorder = rec
+            self.add_output(rec)
+            return self.recording_status()
 
     def stop_recording(self) -> dict | None:
+        with self._recording_lock:
+            return self._stop_recording_locked()
+
+    def _stop_recording_locked(self) -> dict | None:
         rec, self._recorder = self._recorder, None
         if rec is None:
             return None
         self.remove_output(rec)
-        return rec.close()
+        status = rec.close()
+        for hook in list(self.recording_stopped_hooks):
+            try:
+                hook(rec.recorder.path, status)
+            except Exception:  # noqa: BLE001 - a listing cache must not break a stop
+                log.exception("recording-stopped hook")
+        return status
 
     def recording_status(self) -> dict | None:
         rec = self._recorder

@@ -93,4 +93,7 @@ def run(args: argparse.Namespace) -> int:
         except Exception:  # noqa: BLE001 - already closed
             pass
         built.close()
+        index = app.extensions.get("seapose.recording_index")
+        if index is not None:
+            index.stop()  # and its describer child, if one is reading a file
     return 0
