@@ -72,6 +72,13 @@ class Subscription:
         self.close()
 
 
+class Message(dict):
+    """A published payload: one dict shared by every subscriber, whose SSE encoding
+    (``app.streams.sse_message``) is kept on it, so it is encoded once, not once per client."""
+
+    sse_body: str | None = None
+
+
 class Broadcaster:
     """Fan-out of named events to any number of subscribers."""
 
@@ -98,8 +105,11 @@ class Broadcaster:
     def publish(self, name: str, payload: dict) -> None:
         with self._lock:
             subs = list(self._subs)
+        if not subs:
+            return
+        message = payload if payload is None or isinstance(payload, Message) else Message(payload)
         for s in subs:
-            s.put((name, payload))
+            s.put((name, message))
 
 
 @dataclass(frozen=True)
@@ -167,6 +177,8 @@ class Runtime:
         self._rate = {"imu": RateMeter(), "frames": RateMeter()}
         self._truth_err: dict | None = None
         self._last_tag_t = None
+        self._imu_latest: ImuSample | None = None
+        self._imu_record: tuple[ImuSample, dict] | None = None
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self) -> None:
@@ -268,8 +280,8 @@ class Runtime:
         self._publish_status()
 
     def _on_imu(self, sample: ImuSample) -> None:
-        with self._lock:
-            self._snap["imu"] = sample.to_record()
+        # kept as it came: converted to its JSON record only when someone reads it
+        self._imu_latest = sample
         # The fused estimate is built at ``fused_hz`` (or when an output asks), not at the IMU rate
         # for nobody.
         now = time.monotonic()
@@ -363,7 +375,18 @@ class Runtime:
     def snapshot(self) -> dict:
         """Latest values, JSON-ready: fused, pose (tag-only), imu, detections, truth, frame, update."""
         with self._lock:
-            return dict(self._snap)
+            snap = dict(self._snap)
+        snap["imu"] = self.imu_record()
+        return snap
+
+    def imu_record(self) -> dict | None:
+        """The latest IMU sample as its JSON record (converted once per sample, on demand)."""
+        sample, cached = self._imu_latest, self._imu_record
+        if sample is None:
+            return None
+        if cached is None or cached[0] is not sample:
+            cached = self._imu_record = (sample, sample.to_record())
+        return cached[1]
 
     def latest_frame(self) -> tuple[Frame, list[Detection]] | None:
         with self._frame_cv:
@@ -391,7 +414,7 @@ class Runtime:
         warnings = []
         if self.calibration_error:
             warnings.append(f"calibration file refused, running on defaults: {self.calibration_error}")
-        imu = self._snap.get("imu")
+        imu = self.imu_record()
         if imu and min(imu["calib"].values()) < 2:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if estimator is not None and estimator.get("mode") == "vision_only":

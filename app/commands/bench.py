@@ -20,6 +20,8 @@ the others' numbers:
   frames as JPEG stills, speed-up over real time;
 - ``vision``: a camera-only tank run (no IMU): the vision-only estimator's and the tag-only pose's
   position error against the simulator (median, 90th percentile) and their frame-to-frame jitter;
+- ``serve`` (only with ``--only serve``): CPU per frame of ``seapose serve`` on a tank recording with
+  0, 1 and 3 dashboards against ``seapose replay`` on the same file (``app.servebench``);
 - ``load`` (only with ``--load``): 10 SSE + 3 MJPEG clients + 20 REST req/s;
 - ``stress`` (only with ``--only stress``, minutes): the live server's pipeline on ``sim-uart``
   with CPU burners, IMU gaps and UART jitter, scored against ground truth and against the
@@ -45,7 +47,7 @@ PARTS = ("render", "detect", "detect_water", "ekf", "uart", "replay", "import", 
 def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--only", default=",".join(PARTS),
-                   help=f"comma-separated parts to run (default: {','.join(PARTS)}; also: load, stress)")
+                   help=f"comma-separated parts (default: {','.join(PARTS)}; also: serve, load, stress)")
     p.add_argument("--quick", action="store_true", help="shorter runs (less precise)")
     p.add_argument("--load", action="store_true", help="also run the 60 s server load test")
     p.add_argument("--replay-seconds", type=float, default=60.0, help="length of the replayed recording")
@@ -57,6 +59,8 @@ def add_arguments(p) -> None:
                    help="stress: how the live IMU source stamps samples (arrival: as before the chip clock)")
     p.add_argument("--stress-reader", choices=("process", "thread"), default="process",
                    help="stress: the live IMU source in its own process (as serve runs it) or a thread")
+    p.add_argument("--recording", type=Path, default=None,
+                   help="serve part: a tank recording to use instead of simulating one")
 
 
 def _frames(scenario: str, seconds: float, seed: int, water: bool | None = None):
@@ -337,6 +341,12 @@ def bench_vision(quick: bool, seed: int) -> dict:
     return out
 
 
+def bench_serve(quick: bool, seed: int, recording: Path | None = None) -> dict:
+    from app.servebench import run_serve_bench
+
+    return run_serve_bench(quick, seed, recording=recording)
+
+
 def bench_load(quick: bool, seed: int) -> dict:
     from app.loadtest import run_benchmark
 
@@ -357,7 +367,7 @@ def run(args) -> int:
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
     if args.load and "load" not in parts:
         parts.append("load")
-    extra = ("load", "stress")
+    extra = ("serve", "load", "stress")
     unknown = [p for p in parts if p not in (*PARTS, *extra)]
     if unknown:
         print(json.dumps({"error": f"unknown part(s) {unknown}; choose from {[*PARTS, *extra]}"}))
@@ -374,6 +384,8 @@ def run(args) -> int:
                 out[part] = bench_replay(args.quick, args.seed, args.replay_seconds)
             elif part == "stress":
                 out[part] = bench_stress(args)
+            elif part == "serve":
+                out[part] = bench_serve(args.quick, args.seed, args.recording)
             else:
                 out[part] = funcs[part](args.quick, args.seed)
         except Exception as exc:  # noqa: BLE001 - one failing part must not hide the others

@@ -21,6 +21,7 @@ from fusion.pipeline import FrameResult
 
 log = logging.getLogger(__name__)
 
+UNWATCHED_TRACK_HZ = 5.0  # fused poses kept a second for the trajectory while no browser looks
 COLORS = {"fused": (30, 110, 255), "tag": (255, 140, 0), "truth": (40, 180, 60)}
 
 
@@ -150,6 +151,8 @@ class Viz3D:
         # latest Pose of each kind, and T_world_imu of the fused estimate
         self._poses: dict[str, Pose | None] = {"fused": None, "tag": None, "truth": None, "imu": None}
         self._t_fused = 0.0
+        # whether a browser has the view open (set by the drawing thread): nothing is drawn for nobody
+        self._watched = False
 
     # -- the output protocol (pipeline thread) ----------------------------------------------
     def open(self) -> None:
@@ -168,7 +171,9 @@ class Viz3D:
 
     def on_imu(self, sample: ImuSample) -> None:
         now = time.monotonic()
-        if now - self._t_fused < 1.0 / self.rate_hz or self.context is None:
+        # unwatched, the fused pose only feeds the trajectory: a few points a second are enough
+        rate = self.rate_hz if self._watched else min(self.rate_hz, UNWATCHED_TRACK_HZ)
+        if now - self._t_fused < 1.0 / rate or self.context is None:
             return
         self._t_fused = now
         est = self.context.estimate()
@@ -278,7 +283,8 @@ class Viz3D:
                     log.exception("3D view update failed")
                 self.stats.failed(exc)
                 self._stop.wait(1.0)
-            next_t += period
+            # nobody looking: wake only as often as the trajectories take points
+            next_t += period if self._watched else max(period, 1.0 / UNWATCHED_TRACK_HZ)
             delay = next_t - time.monotonic()
             if delay < 0:
                 next_t = time.monotonic()
@@ -299,6 +305,11 @@ class Viz3D:
                 for v in viewers:
                     if v.own_tracks is not None:
                         v.own_tracks[k].add(pq[0])
+        # The trajectories keep growing (a browser opened later sees them whole); the poses are
+        # drawn only for the browsers that have the view open.
+        self._watched = bool(viewers)
+        if not viewers:
+            return
         cam_pose = poses["fused"] or poses["tag"]
         imu_pose = None
         if cam_pose is not None:
