@@ -93,7 +93,8 @@ class DetectorOptions:
         A tag cut by the image border gets corners fitted to the border, off by pixels
         (measured up to 3.5 px on the simulated rig): drop tags with a corner this close.
     min_side_px : float
-        Shortest side of a plausible tag image, px (below ~2 px a cell, no decode is reliable).
+        Shortest side of a plausible tag image, px (upstream's conformance photos hold true tags
+        of 5 px sides: the floor only drops degenerate quads).
     """
 
     family: str = DEFAULT_FAMILY  # any of core.tag_families.FAMILIES; the pipeline takes the tag map's
@@ -104,7 +105,7 @@ class DetectorOptions:
     max_hamming: int = 1
     min_decision_margin: float = 5.0
     min_border_px: float = 4.0
-    min_side_px: float = 8.0
+    min_side_px: float = 4.0
 
     def __post_init__(self) -> None:
         if not (self.quad_decimate >= 1.0 and self.quad_sigma >= 0.0 and self.min_decision_margin >= 0.0

@@ -118,10 +118,10 @@ def test_tagmap_store(tmp_path):
     tm = TagMap.from_dict(doc)
     s.save(tm)
     assert s.load().tagmap.to_dict() == tm.to_dict()
-    bad = json.dumps(dict(doc, family="tag25h9")).encode()
+    bad = json.dumps(dict(doc, family="tag99h9")).encode()  # not an AprilTag 3 family
     path.write_bytes(bad)
     res = s.load()
-    assert not res.ok and res.error_field == "family" and "tag25h9" in res.error
+    assert not res.ok and res.error_field == "family" and "tag99h9" in res.error
     assert res.tagmap.to_dict() == TagMap().to_dict() and path.read_bytes() == bad
     with pytest.raises(TypeError):
         res.calibration  # noqa: B018 - the property refuses the wrong kind

@@ -48,7 +48,7 @@ def test_detect_cli_json(jpgs, capsys):
     images = [str(p) for p in jpgs]
     # upstream's settings, as its conformance test runs them
     assert main(["detect", *images, "--json", "--decimate", "1", "--refine-edges", "off", "--min-margin", "0",
-                 "--min-border", "0"]) == 0
+                 "--min-border", "0", "--blur", "0"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["settings"]["decimate"] == 1.0 and out["settings_from"]["decimate"] == "command line"
     doc = out["images"]

@@ -58,7 +58,7 @@ def test_filter_prediction_for_tracking():
 
 
 def test_one_bad_tag_is_gated_alone():
-    from fusion.filter import _bench_setup
+    from fusion.benchmark import _bench_setup
     from fusion.update_tags import predict_corners
 
     camera, tagmap, ext, T_world_cam = _bench_setup()

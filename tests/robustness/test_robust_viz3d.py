@@ -96,7 +96,10 @@ def test_a_websocket_client_cannot_change_another_viewer(server):
         t_end = time.monotonic() + 30.0
         while time.monotonic() < t_end:
             t_live = time.monotonic() - 1.0
-            if all(any(m.get("type") == "SetPositionMessage" for m in c.since(t_live)) for c in (a, b)):
+            # the camera itself moves (a pose exists: the ground truth alone is not enough, or the
+            # frustum is still hidden for want of a pose and A's "off" changes nothing)
+            if all(any(m.get("type") == "SetPositionMessage" and m.get("name") == "/camera"
+                       for m in c.since(t_live)) for c in (a, b)):
                 break
             time.sleep(0.2)
         else:
