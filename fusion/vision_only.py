@@ -126,6 +126,7 @@ class VisionEstimate:
     sigma_attitude_rad: np.ndarray
     state: str
     seconds_since_tag: float
+    reset_count: int = 0  # (re)starts so far, as FusedEstimate's (MAVLink's reset_counter)
 
     @property
     def sigma_velocity_mps(self) -> np.ndarray:
@@ -142,6 +143,7 @@ class VisionEstimate:
             "state": self.state,
             "estimator": STATE,
             "seconds_since_tag": float(self.seconds_since_tag),
+            "reset_count": int(self.reset_count),
             "T_world_cam": self.T_world_cam.to_dict(),
             "T_world_imu": self.T_world_imu.to_dict(),
             "velocity_world_mps": f(self.v_world),
@@ -360,7 +362,8 @@ class VisionOnlyEstimator:
         return VisionEstimate(
             t_ns=int(t), T_world_cam=T_world_cam, T_world_imu=T_world_cam @ self._T_cam_imu,
             v_world=self._v.copy(), w_cam=self._w.copy(), P=P.copy(), sigma_position_m=np.sqrt(d[P_SL]),
-            sigma_attitude_rad=np.sqrt(d[TH_SL]), state=self._state_name(t, P), seconds_since_tag=since)
+            sigma_attitude_rad=np.sqrt(d[TH_SL]), state=self._state_name(t, P), seconds_since_tag=since,
+            reset_count=self._reinit_count + 1)
 
     def estimate_at(self, t_ns: int) -> VisionEstimate | None:
         """The state predicted to ``t_ns`` (not before the latest frame); None before the first fix."""

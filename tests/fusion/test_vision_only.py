@@ -82,6 +82,7 @@ def test_outliers_are_gated_and_a_persistent_jump_restarts_it():
     est = VisionOnlyEstimator(options=_options(divergence_frames=5))
     for k in range(30):
         est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
+    assert est.estimate_at(29 * DT_NS).reset_count == 1  # started once
     far = _measure(_truth(30 * DT_NS * 1e-9), rng)
     far = TagPoseResult(Pose(far.T_world_cam.R, far.T_world_cam.t + [0.5, 0, 0]), (0, 1), 0.3, far.cov_cam)
     up = est.add_frame(30 * DT_NS, far)
@@ -92,6 +93,7 @@ def test_outliers_are_gated_and_a_persistent_jump_restarts_it():
         up = est.add_frame(k * DT_NS, TagPoseResult(Pose(m.T_world_cam.R, m.T_world_cam.t + [0.5, 0, 0]),
                                                     (0, 1), 0.3, m.cov_cam))
     assert est.status()["reinit_count"] == 1 and up.accepted
+    assert up.estimate.reset_count == 2 and up.estimate.to_dict()["reset_count"] == 2  # MAVLink's reset_counter
 
 
 def test_starts_only_from_an_unambiguous_pose_and_refuses_old_frames():
