@@ -93,7 +93,8 @@ def test_outliers_are_gated_and_a_persistent_jump_restarts_it():
         up = est.add_frame(k * DT_NS, TagPoseResult(Pose(m.T_world_cam.R, m.T_world_cam.t + [0.5, 0, 0]),
                                                     (0, 1), 0.3, m.cov_cam))
     assert est.status()["reinit_count"] == 1 and up.accepted
-    assert up.estimate.reset_count == 2 and up.estimate.to_dict()["reset_count"] == 2  # MAVLink's reset_counter
+    # MAVLink's reset_counter
+    assert up.estimate.reset_count == 2 and up.estimate.to_dict()["reset_count"] == 2
 
 
 def test_starts_only_from_an_unambiguous_pose_and_refuses_old_frames():
