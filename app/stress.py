@@ -123,8 +123,6 @@ class _Scores:
             d = r.fused_T_world_cam.t - r.truth.t
             self.err_m.append(float(np.linalg.norm(d)))
             C = r.fused_cov_position
-            if C is None and r.fused_sigma_position_m is not None:
-                C = np.diag(np.square(r.fused_sigma_position_m))
             try:
                 self.nees.append(None if C is None else float(d @ np.linalg.solve(C, d)))
             except np.linalg.LinAlgError:

@@ -23,7 +23,18 @@ from fusion.consistency import ConsistencyMonitor, ConsistencyOptions
 from fusion.ekf import chi2_gate, ekf_update
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate, propagate_nominal, readings_at
-from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
+from fusion.state import (
+    BA_SL,
+    BG_SL,
+    DIM,
+    P_SL,
+    TH_SL,
+    V_SL,
+    NominalState,
+    estimate_document,
+    inject,
+    reset_covariance,
+)
 from fusion.update_attitude import YawOffsetEstimator, attitude_update
 from fusion.update_tags import CornerNoise, TagUpdate, corner_observations, tag_corner_update, tag_pose_update
 
@@ -197,27 +208,12 @@ class FusedEstimate:
     def to_dict(self) -> dict:
         """JSON for ``/api/v1/pose`` (SI units, 1-sigma figures)."""
 
-        def f(v):
-            return [float(a) for a in v]
-
-        return {
-            "t_ns": int(self.t_ns),
-            "state": self.state,
-            "seconds_since_tag": None if self.seconds_since_tag is None else round(self.seconds_since_tag, 3),
-            "reset_count": int(self.reset_count),
-            "T_world_cam": self.T_world_cam.to_dict(),
-            "T_world_imu": self.T_world_imu.to_dict(),
-            "velocity_world_mps": f(self.v_world),
-            "gyro_bias_radps": f(self.gyro_bias),
-            "accel_bias_mps2": f(self.accel_bias),
-            "sigma": {
-                "position_m": f(self.sigma_position_m),
-                "attitude_rad": f(self.sigma_attitude_rad),
-                "velocity_mps": f(self.sigma_velocity_mps),
-                "gyro_bias_radps": f(np.sqrt(np.clip(np.diag(self.P)[BG_SL], 0, None))),
-                "accel_bias_mps2": f(np.sqrt(np.clip(np.diag(self.P)[BA_SL], 0, None))),
-            },
-        }
+        d = estimate_document(self)
+        d["gyro_bias_radps"] = [float(a) for a in self.gyro_bias]
+        d["accel_bias_mps2"] = [float(a) for a in self.accel_bias]
+        d["sigma"]["gyro_bias_radps"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[BG_SL], 0, None))]
+        d["sigma"]["accel_bias_mps2"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[BA_SL], 0, None))]
+        return d
 
 
 @dataclass(frozen=True)

@@ -103,7 +103,6 @@ class FrameResult:
     tag_pose: TagPoseResult | None
     update: object | None  # fusion.filter.FrameUpdate
     fused_T_world_cam: Pose | None  # causal fused estimate at the frame's exposure time
-    fused_sigma_position_m: np.ndarray | None
     imu_only_T_world_cam: Pose | None
     truth: Pose | None
     detect_ms: float
@@ -286,7 +285,6 @@ class Pipeline:
             tag_pose=tag_pose,
             update=update,
             fused_T_world_cam=None if fused is None else fused.T_world_cam,
-            fused_sigma_position_m=None if fused is None else np.asarray(fused.sigma_position_m),
             imu_only_T_world_cam=imu_only,
             truth=frame.T_world_cam_true,
             detect_ms=(t1 - t0) * 1e3,

@@ -111,3 +111,25 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
 
 __all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "DIM", "NominalState", "inject", "difference",
            "reset_covariance", "exp_so3"]
+
+
+def estimate_document(est) -> dict:
+    """The keys every estimator's ``to_dict`` shares (``/api/v1/pose``, SI units, 1-sigma figures):
+    time, state, seconds since the last tag, reset count, ``T_world_cam``, ``T_world_imu``,
+    velocity and the position / attitude / velocity sigmas; each estimator adds its own."""
+
+    def f(v):
+        return [float(a) for a in v]
+
+    since = est.seconds_since_tag
+    return {
+        "t_ns": int(est.t_ns),
+        "state": est.state,
+        "seconds_since_tag": None if since is None else round(float(since), 3),
+        "reset_count": int(est.reset_count),
+        "T_world_cam": est.T_world_cam.to_dict(),
+        "T_world_imu": est.T_world_imu.to_dict(),
+        "velocity_world_mps": f(est.v_world),
+        "sigma": {"position_m": f(est.sigma_position_m), "attitude_rad": f(est.sigma_attitude_rad),
+                  "velocity_mps": f(est.sigma_velocity_mps)},
+    }

@@ -29,9 +29,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from core.geometry import Pose, exp_so3, log_so3
+from fusion.ekf import chi2_gate
+from fusion.state import estimate_document
 
 log = logging.getLogger(__name__)
 
@@ -135,25 +136,10 @@ class VisionEstimate:
     def to_dict(self) -> dict:
         """JSON for ``/api/v1/pose``, the keys of ``FusedEstimate.to_dict`` that apply (no biases)."""
 
-        def f(v):
-            return [float(a) for a in v]
-
-        return {
-            "t_ns": int(self.t_ns),
-            "state": self.state,
-            "estimator": STATE,
-            "seconds_since_tag": float(self.seconds_since_tag),
-            "reset_count": int(self.reset_count),
-            "T_world_cam": self.T_world_cam.to_dict(),
-            "T_world_imu": self.T_world_imu.to_dict(),
-            "velocity_world_mps": f(self.v_world),
-            "angular_rate_cam_radps": f(self.w_cam),
-            "sigma": {
-                "position_m": f(self.sigma_position_m),
-                "attitude_rad": f(self.sigma_attitude_rad),
-                "velocity_mps": f(self.sigma_velocity_mps),
-            },
-        }
+        d = estimate_document(self)
+        d["estimator"] = STATE
+        d["angular_rate_cam_radps"] = [float(a) for a in self.w_cam]
+        return d
 
 
 @dataclass(frozen=True)
@@ -216,7 +202,7 @@ class VisionOnlyEstimator:
         self._qa = o.accel_noise**2
         self._qw = o.angular_accel_noise**2
         self._r_scale = (o.pixel_sigma_px / o.tag_pose_sigma_px) ** 2  # at least this
-        self._gate = math.sqrt(float(chi2.ppf(o.gate_probability, 6)))
+        self._gate = math.sqrt(chi2_gate(6, o.gate_probability))
         self._t: int | None = None
         self._p = np.zeros(3)
         self._v = np.zeros(3)

@@ -28,8 +28,8 @@ SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk 0.30 speaks this successor of fo
 
 def _result(t_ns: int, T: Pose) -> FrameResult:
     return FrameResult(t_ns=t_ns, seq=0, detections=[], tag_pose=None, update=None, fused_T_world_cam=T,
-                       fused_sigma_position_m=np.full(3, 0.01), imu_only_T_world_cam=None, truth=None,
-                       detect_ms=0.0, pose_ms=0.0, update_ms=0.0, fused_state="tracking")
+                       imu_only_T_world_cam=None, truth=None, detect_ms=0.0, pose_ms=0.0, update_ms=0.0,
+                       fused_state="tracking", fused_cov_position=np.eye(3) * 1e-4)
 
 
 def _wait(cond, timeout: float = 10.0) -> bool:
