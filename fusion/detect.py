@@ -13,6 +13,7 @@ BR, BL with pixel centres at integer coordinates (OpenCV), i.e. shifted by -0.5 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import apriltag
@@ -123,9 +124,14 @@ def quad_ok(corners: np.ndarray, min_side_px: float) -> bool:
     """Whether four image corners (TL, TR, BR, BL) can be a tag seen by a camera: a convex quad
     in that winding (clockwise on screen, y down) with no side shorter than ``min_side_px``.
     A noise blob decoded by chance rarely is."""
-    e = np.roll(corners, -1, axis=0) - corners  # edges TL->TR, TR->BR, BR->BL, BL->TL
-    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
-    return bool(np.all(cross > 0) and np.min(np.hypot(e[:, 0], e[:, 1])) >= min_side_px)
+    # plain floats: four corners, called for every decode (np.roll cost 5 % of a replay's profile)
+    pts = corners.tolist()
+    edges = [(pts[(i + 1) % 4][0] - pts[i][0], pts[(i + 1) % 4][1] - pts[i][1]) for i in range(4)]
+    for i in range(4):  # edges TL->TR, TR->BR, BR->BL, BL->TL turn one way, and none is too short
+        (ax, ay), (bx, by) = edges[i], edges[(i + 1) % 4]
+        if ax * by - ay * bx <= 0 or math.hypot(ax, ay) < min_side_px:
+            return False
+    return True
 
 
 class TagDetector:
