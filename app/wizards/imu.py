@@ -95,6 +95,7 @@ class ImuWizard:
             self._q_ref: np.ndarray | None = None
             self._last: dict | None = None
             self._t_last_ns: int | None = None
+            self._t_sample = 0.0
             self.last_saved: dict | None = None
             self.last_loaded: dict | None = None
             self._history.clear()
@@ -106,6 +107,10 @@ class ImuWizard:
                 return
             self._t_last_ns = rec.get("t_ns")
             now = self.clock()
+            # holds are timed on the sensor's clock: a starved feeder thread sees samples late and
+            # bunched, and wall-clock gaps between them would shorten or lengthen a face's hold
+            t_s = rec["t_ns"] / 1e9 if isinstance(rec.get("t_ns"), int) else now
+            self._t_sample = t_s
             levels = {k: int(rec.get("calib", {}).get(k, 0)) for k in ("sys", "gyro", "accel", "mag")}
             self._levels = levels
             self._last = rec
@@ -118,15 +123,15 @@ class ImuWizard:
             gyro = np.asarray(rec.get("gyro", [0, 0, 0]), float)
             still = bool(np.linalg.norm(gyro) < self.still_gyro)
             if still:
-                self._still_since = self._still_since if self._still_since is not None else now
+                self._still_since = self._still_since if self._still_since is not None else t_s
             else:
                 self._still_since = None
             face = self.face_of(rec.get("accel", [0, 0, 0]))
             if face is None or not still:
                 self._face_since = None
             elif self._face_since is None or self._face_since[0] != face:
-                self._face_since = (face, now)
-            elif now - self._face_since[1] >= self.face_hold_s:
+                self._face_since = (face, t_s)
+            elif t_s - self._face_since[1] >= self.face_hold_s:
                 self.faces_done[face] = True
 
     def face_of(self, accel) -> str | None:
@@ -171,11 +176,11 @@ class ImuWizard:
                 qn = quat_normalize(np.asarray(q, float))
                 display = qn if self._q_ref is None else quat_mul(quat_conj(self._q_ref), qn)
                 display = [float(v) for v in display]
-            still_s = 0.0 if self._still_since is None else now - self._still_since
+            still_s = 0.0 if self._still_since is None else self._t_sample - self._still_since
             face = self.face_of(rec.get("accel", [0, 0, 0])) if rec else None
             hold = 0.0
             if self._face_since is not None:
-                hold = now - self._face_since[1]
+                hold = self._t_sample - self._face_since[1]
             return {
                 "current_step": cur,
                 "complete": cur == "done",

@@ -36,6 +36,10 @@ class ScriptedMotion:
         self.t0: int | None = None
         self.rng = np.random.default_rng(seed)
 
+    def restart(self) -> None:
+        """Begin the script again at the next sample (when the test presses Start, not at boot)."""
+        self.t0 = None
+
     @property
     def total_s(self) -> float:
         return self.still_s + self.eight_s + 6 * self.face_s + 1.0

@@ -77,16 +77,21 @@ def test_face_needs_stillness_and_hold_time():
     g = FACE_R["+x"].T @ np.array([0.0, 0.0, 9.81])
     for i in range(150):  # 1.5 s on +x: not long enough
         clock.t = i / 100
-        wiz.feed({"t_ns": i, "accel": list(g), "gyro": [0, 0, 0], "calib": {}})
+        wiz.feed({"t_ns": i * 10_000_000, "accel": list(g), "gyro": [0, 0, 0], "calib": {}})
     assert not wiz.faces_done["+x"]
     for i in range(150, 300):  # on +x but turning: does not count
         clock.t = i / 100
-        wiz.feed({"t_ns": i, "accel": list(g), "gyro": [0.3, 0, 0], "calib": {}})
+        wiz.feed({"t_ns": i * 10_000_000, "accel": list(g), "gyro": [0.3, 0, 0], "calib": {}})
     assert not wiz.faces_done["+x"]
     for i in range(300, 520):
         clock.t = i / 100
-        wiz.feed({"t_ns": i, "accel": list(g), "gyro": [0, 0, 0], "calib": {}})
+        wiz.feed({"t_ns": i * 10_000_000, "accel": list(g), "gyro": [0, 0, 0], "calib": {}})
     assert wiz.faces_done["+x"] and sum(wiz.faces_done.values()) == 1
+    # a starved feeder gets 2.2 s of sensor time in one burst of wall time: the hold still counts
+    g = FACE_R["-z"].T @ np.array([0.0, 0.0, 9.81])
+    for i in range(600, 820):
+        wiz.feed({"t_ns": i * 10_000_000, "accel": list(g), "gyro": [0, 0, 0], "calib": {}})
+    assert wiz.faces_done["-z"]
     assert wiz.face_of([0.0, 0.0, -9.8]) == "-z" and wiz.face_of([5.0, 5.0, 5.0]) is None
 
 

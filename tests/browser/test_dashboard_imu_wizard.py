@@ -25,6 +25,8 @@ def test_wizard_page_walks_steps_and_saves(tmp_path):
         with browser_page(tmp_path) as (page, seen):
             page.goto(srv.url + f"/static/imu_wizard.html#token={TOKEN}", wait_until="domcontentloaded")
             page.wait_for_selector("#steps li")
+            # chromium's start-up on a loaded host can outlast the first faces: script from here
+            srv.motion.restart()
             page.click("#btn-start")
             steps: list[str] = []
             t_end = time.monotonic() + srv.motion.total_s + 20

@@ -90,10 +90,16 @@ FAULTS = {
 def test_recovers_within_one_second_of_each_fault(name):
     start, end, window = FAULTS[name]
     with live() as (emu, src):
+        sent = emu.stats["errors_sent"]
         start(emu)
         time.sleep(window)
         if end is not None:
             end(emu)
+        if name == "refusals":       # queued refusals go out with the next reads: wait for them
+            deadline = time.monotonic() + 10.0
+            while emu.stats["errors_sent"] - sent < 5:
+                assert time.monotonic() < deadline, emu.stats
+                time.sleep(0.01)
         t_end = time.monotonic()
         if name == "chip_reset":     # skip samples still in flight when the reset happened
             rec = recovery_s(src, t_end + 0.05) + 0.05
@@ -104,7 +110,11 @@ def test_recovers_within_one_second_of_each_fault(name):
         st = src.status()
         assert st["state"] == "running"
         assert src._thread.is_alive()
-        assert st["last_error"] is not None or st["uart"]["retries"] > 0     # the fault was seen
+        deadline = time.monotonic() + 5.0     # the fault was seen (the status may lag a read behind)
+        while st["last_error"] is None and st["uart"]["retries"] == 0:
+            assert time.monotonic() < deadline, st
+            time.sleep(0.05)
+            st = src.status()
         # the calibration is in the chip again (a reset or power cycle had wiped it)
         assert src.get_offsets() == CAL.bno055_offsets
         assert src._driver.read_registers(reg.AXIS_MAP_CONFIG, 2) == bytes((0x21, 0x04))
