@@ -160,7 +160,6 @@ class ImuWizard:
         """Everything the wizard page shows: steps, levels, history, faces, attitude, warnings."""
         self.poll()
         with self._lock:
-            now = self.clock()
             cur = self.current_step()
             steps = []
             for s in STEPS:
