@@ -99,8 +99,10 @@ def test_realtime_pacing():
     t = time.monotonic()
     frames, samples = _split(list(rig.events()))
     elapsed = time.monotonic() - t
-    assert len(samples) == 100 and len(frames) >= 20  # late frames are dropped on a busy machine
-    assert 0.9 <= elapsed <= 1.6
+    # paced, never ahead of the clock; on a busy machine late frames are dropped, and counted
+    assert len(samples) == 100 and elapsed >= 0.9
+    assert len(frames) + rig.status()["dropped_frames"] == 30 and len(frames) >= 1
+    assert all(b.t_ns - a.t_ns >= 33_000_000 for a, b in zip(frames, frames[1:], strict=False))
 
 
 def test_close_from_another_thread_ends_events():
