@@ -103,6 +103,11 @@ class FilterOptions:
         ... or failures (three at least) that have lasted this long, s (a 10 fps camera).
     tracking_timeout_s : float
         After this long without an accepted tag update the state is "coasting".
+    tracking_sigma_m : float
+        "tracking" also needs the position pinned: a 1-sigma (sqrt of the position covariance's
+        trace) at most this, m. Above it, with tags accepted, the state stays "initializing"
+        until it first gets there after a (re)initialisation, and is "coasting" after that (the
+        pose rests on the IMU more than on the tags: a far lone tag after an outage).
     lost_sigma_m : float
         Largest 1-sigma position after which the state is "lost".
     consistency : ConsistencyOptions
@@ -137,6 +142,7 @@ class FilterOptions:
     divergence_frames: int = 10
     divergence_s: float = 1.0
     tracking_timeout_s: float = 0.5
+    tracking_sigma_m: float = 0.03
     lost_sigma_m: float = 1.0
     attitude_sigma_rad: float = math.radians(2.0)
     attitude_rate_hz: float = 10.0
@@ -154,7 +160,7 @@ class FilterOptions:
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
-                     "tracking_timeout_s", "lost_sigma_m", "attitude_sigma_rad", "attitude_rate_hz",
+                     "tracking_timeout_s", "tracking_sigma_m", "lost_sigma_m", "attitude_sigma_rad", "attitude_rate_hz",
                      "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px", "divergence_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -302,6 +308,7 @@ class PoseFilter:
         self._hist: list[_Entry] = []
         self._times: list[int] = []
         self._initialized = False
+        self._converged = False  # "tracking" reached since the last (re)initialisation
         self._last_accept_t: int | None = None
         self._last_att_t: int | None = None
         self._yaw = YawOffsetEstimator(o.yaw_offset_tau_s)
@@ -597,6 +604,7 @@ class PoseFilter:
         self._times = [h.t_ns for h in self._hist]
         self._repropagate(0)
         self._initialized = True
+        self._converged = False
         self._consecutive_fail = 0
         self._first_fail_t = None
         self._last_accept_t = t
@@ -666,7 +674,11 @@ class PoseFilter:
         if not e.x.is_finite() or sig > self.options.lost_sigma_m:
             return "lost"
         if self.options.tag_updates and self._is_tracking(e.t_ns):
-            return "tracking"
+            if P[0, 0] + P[1, 1] + P[2, 2] <= self.options.tracking_sigma_m ** 2:
+                self._converged = True
+                return "tracking"
+            if not self._converged:
+                return "initializing"
         return "coasting"
 
     def _seconds_since_tag(self, t: int) -> float | None:

@@ -46,6 +46,10 @@ class ImuNoise:
         sensitivity, of the order of 1 %), which no bias state follows through a turn.
     accel_scale_noise : float
         The same for the accelerometer, per (m/s^2) of acceleration beyond gravity.
+    accel_turn_walk : float
+        Those errors acting on gravity: a bias while the attitude holds, which moves as the IMU
+        turns. The accelerometer bias walks by this fraction of gravity per sqrt(radian)
+        turned (datasheet: 1 % sensitivity tolerance, 1 % cross-axis).
 
     References
     ----------
@@ -65,10 +69,11 @@ class ImuNoise:
     gravity: float = _G  # m/s^2
     gyro_scale_noise: float = 0.01  # (rad/s/sqrt(Hz)) / (rad/s)
     accel_scale_noise: float = 0.01  # (m/s^2/sqrt(Hz)) / (m/s^2)
+    accel_turn_walk: float = 0.005  # (m/s^2 / sqrt(rad)) / (m/s^2)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            zero_ok = name in ("gyro_scale_noise", "accel_scale_noise")
+            zero_ok = name in ("gyro_scale_noise", "accel_scale_noise", "accel_turn_walk")
             if not (isinstance(value, int | float) and math.isfinite(value) and (value > 0 or
                                                                                (zero_ok and value == 0))):
                 raise ValueError(f"ImuNoise.{name} must be a finite number > 0, got {value!r}")

@@ -76,13 +76,18 @@ def propagate(
     diag += _noise_diagonal(noise) * dt
     # Scale-factor and cross-axis errors: noise in proportion to the rate and to the acceleration
     # the IMU measures beyond gravity (an error the bias states cannot follow through a turn).
+    wx, wy, wz = w_imu.tolist()
+    w2 = wx * wx + wy * wy + wz * wz
     if noise.gyro_scale_noise > 0:
-        wx, wy, wz = w_imu.tolist()
-        diag[TH_SL] += (noise.gyro_scale_noise**2 * (wx * wx + wy * wy + wz * wz)) * dt
+        diag[TH_SL] += (noise.gyro_scale_noise**2 * w2) * dt
     if noise.accel_scale_noise > 0:
         ax_, ay_, az_ = (R_mid @ a_imu).tolist()
         az_ -= noise.gravity
         diag[V_SL] += (noise.accel_scale_noise**2 * (ax_ * ax_ + ay_ * ay_ + az_ * az_)) * dt
+    if noise.accel_turn_walk > 0:
+        # The same errors on gravity are a bias while the IMU holds its attitude, and a bias that
+        # moves as it turns (M R^T g): a walk of accel_turn_walk * g per sqrt(radian) turned.
+        diag[BA_SL] += (noise.accel_turn_walk * noise.gravity) ** 2 * math.sqrt(w2) * dt
     return x_new, P_new
 
 

@@ -25,6 +25,10 @@ def add_arguments(p) -> None:
     p.add_argument("--family", default=None,
                    help="draw the scenario's tags in this AprilTag family (default: tag36h11)")
     p.add_argument("--no-imu", action="store_true", help="a camera-only recording: no /imu channel")
+    p.add_argument("--imu-model", choices=("scenario", "modelled", "datasheet"), default="scenario",
+                   help="the simulated BNO055's errors: the scenario's own (default; datasheet for the "
+                        "turbid ones), modelled (white noise, biases and their walk only), or datasheet "
+                        "(also 1 %% scale-factor and cross-axis errors, larger biases and drift)")
     p.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
     p.add_argument("--force", action="store_true", help="overwrite FILE.mcap if it exists")
     p.add_argument("--true-tagmap", metavar="FILE.json", default=None,
@@ -43,9 +47,13 @@ def run(args) -> int:
     if out.exists() and not args.force:
         print(f"seapose simulate: {out} exists (use --force to overwrite)", file=sys.stderr)
         return 2
+    from drivers.sim.imu_model import ImuNoiseParams
+
+    imu_noise = {"scenario": None, "modelled": ImuNoiseParams(),
+                 "datasheet": ImuNoiseParams.datasheet()}[args.imu_model]
     try:
         rig = SimRig(args.scenario, seed=args.seed, duration_s=args.duration, realtime=False,
-                     family=args.family, imu=not args.no_imu, fps=args.fps)
+                     family=args.family, imu=not args.no_imu, fps=args.fps, imu_noise=imu_noise)
     except (KeyError, ValueError) as exc:
         print(f"seapose simulate: {exc}", file=sys.stderr)
         return 2

@@ -116,7 +116,8 @@ def test_propagation_jacobian_matches_finite_differences():
                       np.array([0.05, 0.02, -0.03]))
     a, w, dt = np.array([0.5, -0.3, 9.9]), np.array([0.3, -0.5, 0.8]), 0.01
     tiny = ImuNoise(accel_noise_density=1e-30, gyro_noise_density=1e-30, accel_bias_random_walk=1e-30,
-                    gyro_bias_random_walk=1e-30, gyro_scale_noise=0.0, accel_scale_noise=0.0)
+                    gyro_bias_random_walk=1e-30, gyro_scale_noise=0.0, accel_scale_noise=0.0,
+                    accel_turn_walk=0.0)
     # P = e_i e_i^T * eps^2 would need F; instead read F out of propagating P = I (noise ~ 0).
     _, F_FFt = propagate(x0, np.eye(DIM), a, w, dt, tiny)
     xn, _ = propagate(x0, np.zeros((DIM, DIM)), a, w, dt, tiny)
@@ -173,8 +174,8 @@ def test_scale_noise_grows_with_the_rate_and_the_acceleration():
     """The scale-factor terms add attitude noise in proportion to the rate and velocity noise in
     proportion to the acceleration beyond gravity; at rest they add nothing."""
     x0 = NominalState(np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
-    base = ImuNoise(gyro_scale_noise=0.0, accel_scale_noise=0.0)
-    scaled = ImuNoise(gyro_scale_noise=0.01, accel_scale_noise=0.01)
+    base = ImuNoise(gyro_scale_noise=0.0, accel_scale_noise=0.0, accel_turn_walk=0.0)
+    scaled = ImuNoise(gyro_scale_noise=0.01, accel_scale_noise=0.01, accel_turn_walk=0.0)
     g = np.array([0.0, 0.0, base.gravity])
     still = [propagate(x0, np.zeros((DIM, DIM)), g, np.zeros(3), 0.01, n)[1] for n in (base, scaled)]
     assert np.allclose(still[0], still[1])
@@ -185,3 +186,17 @@ def test_scale_noise_grows_with_the_rate_and_the_acceleration():
     d_v = np.trace(turn[1][3:6, 3:6] - turn[0][3:6, 3:6])
     assert d_theta == pytest.approx(3 * 0.01**2 * 1.0 * 0.01, rel=1e-6)
     assert d_v == pytest.approx(3 * 0.01**2 * 0.25 * 0.01, rel=1e-3)
+
+
+def test_accel_bias_walks_as_the_imu_turns():
+    """Scale and cross-axis errors on gravity are a bias that moves with the attitude: the accel
+    bias walks by accel_turn_walk * g per sqrt(rad) turned, and not at all while the IMU holds still."""
+    x0 = NominalState(np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+    off = ImuNoise(accel_turn_walk=0.0)
+    on = ImuNoise(accel_turn_walk=0.005)
+    g = np.array([0.0, 0.0, on.gravity])
+    still = [propagate(x0, np.zeros((DIM, DIM)), g, np.zeros(3), 0.01, n)[1] for n in (off, on)]
+    assert np.allclose(still[0], still[1])
+    turn = [propagate(x0, np.zeros((DIM, DIM)), g, np.array([0.0, 0.3, 0.4]), 0.01, n)[1] for n in (off, on)]
+    d_ba = np.diag(turn[1][12:15, 12:15] - turn[0][12:15, 12:15])
+    assert d_ba == pytest.approx(np.full(3, (0.005 * on.gravity) ** 2 * 0.5 * 0.01), rel=1e-9)
