@@ -161,7 +161,8 @@ class FilterOptions:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
                      "tracking_timeout_s", "tracking_sigma_m", "lost_sigma_m", "attitude_sigma_rad",
-                     "attitude_rate_hz", "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px", "divergence_s"):
+                     "attitude_rate_hz", "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px",
+                     "divergence_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterOptions.{name} must be > 0, got {v!r}")
