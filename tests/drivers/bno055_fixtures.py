@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Iterator
 
@@ -15,6 +16,39 @@ from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator
 
 FAST_BOOT_S = 0.05      # most tests do not need the chip's 650 ms boot
+
+
+class StepClock:
+    """Monotonic seconds for the emulator's ``clock`` that the test moves on with ``advance``,
+    so the datasheet's waits (boot, mode switch, self test) pass without sleeping for them.
+
+    Frozen (``running=False``): only ``advance`` moves it, so what happens at a given chip time
+    is exact. Running: the host's monotonic clock plus everything advanced, for tests where a
+    driver also waits in real time.
+    """
+
+    def __init__(self, *, running: bool = False, start_s: float = 1000.0):
+        self._running = running
+        self._lock = threading.Lock()
+        self._offset = start_s - (time.monotonic() if running else 0.0)
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self._offset + (time.monotonic() if self._running else 0.0)
+
+    def advance(self, seconds: float) -> None:
+        if seconds < 0:
+            raise ValueError(f"a monotonic clock cannot go back ({seconds} s)")
+        with self._lock:
+            self._offset += seconds
+
+
+def skip(emu: Bno055Emulator, seconds: float) -> None:
+    """Let ``seconds`` of chip time pass: advance an injected ``StepClock``, else sleep."""
+    if isinstance(getattr(emu, "clock", None), StepClock):
+        emu.clock.advance(seconds)
+    else:
+        time.sleep(seconds)
 
 
 @contextlib.contextmanager
@@ -43,7 +77,7 @@ def emulator_process(**kw):
 @contextlib.contextmanager
 def raw_port(emu: Bno055Emulator, timeout: float = 0.2) -> Iterator[serial.SerialBase]:
     """A plain pyserial port on the emulator, once it has booted."""
-    time.sleep(emu.boot_s + 0.02)
+    skip(emu, emu.boot_s + 0.02)
     port = serial.serial_for_url(emu.port, baudrate=reg.UART_BAUD, timeout=timeout)
     try:
         yield port

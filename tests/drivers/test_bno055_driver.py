@@ -168,10 +168,11 @@ def test_stall_times_out_in_bounded_time_then_recovers():
 
 
 def test_reset_mid_session_is_detected_and_open_restores_offsets():
-    with chip(boot_s=0.1) as (emu, bno):
+    # a running StepClock: the driver's own waits pass in real time, the chip's boot is skipped
+    with chip(boot_s=0.1, clock=fx.StepClock(running=True)) as (emu, bno):
         bno.set_offsets(OFFSETS)
         emu.reset_chip()
-        time.sleep(0.15)
+        emu.clock.advance(0.15)
         with pytest.raises(ChipReset):
             bno.read_sample()
         assert bno.open(reset=False, offsets=OFFSETS, axis_remap=(0x24, 0)) is True

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from drivers.bno055 import registers as reg
+from drivers.bno055.emulator import Bno055Chip
 from drivers.bno055.protocol import encode_read, encode_write
 
 pytestmark = pytest.mark.timeout(30)
@@ -30,9 +31,13 @@ def wr(port, register: int, data: bytes) -> bytes:
     return fx.xfer(port, encode_write(register, data), 2)
 
 
-def to_mode(port, mode: int) -> None:
+def to_mode(port, mode: int, emu=None) -> None:
+    """Switch modes and let the switch time pass (on ``emu``'s clock when it has a StepClock)."""
     assert wr(port, reg.OPR_MODE, bytes([mode])) == OK
-    time.sleep(0.03)
+    if emu is None:
+        time.sleep(0.03)
+    else:
+        fx.skip(emu, 0.03)
 
 
 def test_identity_registers():
@@ -138,60 +143,69 @@ def test_axis_remap_changes_the_output_frame():
 
 
 def test_mode_switch_takes_effect_within_the_datasheet_time():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
+    with fx.emulator(clock=fx.StepClock()) as emu, fx.raw_port(emu) as p:
         assert wr(p, reg.OPR_MODE, bytes([reg.MODE_NDOF])) == OK
-        time.sleep(reg.CONFIG_TO_ANY_S)
+        assert rd(p, reg.SYS_STATUS, 1) == bytes([reg.SYS_STATUS_IDLE])       # still switching
+        emu.clock.advance(reg.CONFIG_TO_ANY_S)
         assert rd(p, reg.SYS_STATUS, 1) == bytes([reg.SYS_STATUS_FUSION])
         assert wr(p, reg.OPR_MODE, bytes([reg.MODE_AMG])) == OK               # non-fusion mode
-        time.sleep(reg.ANY_TO_CONFIG_S)
+        emu.clock.advance(reg.ANY_TO_CONFIG_S)
         raw = rd(p, reg.ACC_DATA_X_LSB, 46)
         assert raw[24:32] == bytes(8)                                         # no quaternion
         assert rd(p, reg.SYS_STATUS, 1) == bytes([reg.SYS_STATUS_NO_FUSION])
 
 
 def test_reset_sends_no_reply_and_stays_silent_while_booting():
-    with fx.emulator(boot_s=0.3) as emu, fx.raw_port(emu, timeout=0.1) as p:
+    # the datasheet's 650 ms boot, passed on the chip's clock instead of slept
+    with fx.emulator(boot_s=reg.POWER_ON_S, clock=fx.StepClock()) as emu, \
+            fx.raw_port(emu, timeout=0.1) as p:
         assert wr(p, reg.ACC_OFFSET_X_LSB, b"\x07") == OK
-        t0 = time.monotonic()
         assert fx.xfer(p, encode_write(reg.SYS_TRIGGER, bytes([reg.TRIG_RST_SYS])), 2) == b""
         assert fx.xfer(p, encode_read(reg.CHIP_ID, 1), 3) == b""              # booting: silence
-        while time.monotonic() - t0 < 0.35:
-            time.sleep(0.02)
+        emu.clock.advance(reg.POWER_ON_S - 0.01)
+        assert fx.xfer(p, encode_read(reg.CHIP_ID, 1), 3) == b""              # 10 ms to go
+        emu.clock.advance(0.02)
         assert rd(p, reg.CHIP_ID, 1) == b"\xA0"
         assert rd(p, reg.ACC_OFFSET_X_LSB, 1) == b"\x00"                       # reset values back
 
 
 def test_self_test_reports_st_result():
-    with fx.emulator(st_result=0x0D) as emu, fx.raw_port(emu) as p:     # gyro (bit 2) fails
+    with fx.emulator(st_result=0x0D, clock=fx.StepClock()) as emu, fx.raw_port(emu) as p:  # gyro fails
         assert wr(p, reg.SYS_TRIGGER, bytes([reg.TRIG_SELF_TEST])) == OK
         assert rd(p, reg.SYS_STATUS, 1) == bytes([reg.SYS_STATUS_SELF_TEST])
-        time.sleep(emu.self_test_s + 0.02)
+        emu.clock.advance(emu.self_test_s - 0.01)
+        assert rd(p, reg.SYS_STATUS, 1) == bytes([reg.SYS_STATUS_SELF_TEST])  # 10 ms to go
+        emu.clock.advance(0.02)
         assert rd(p, reg.ST_RESULT, 1) == b"\x0D"
         assert rd(p, reg.SYS_ERR, 1) == b"\x03"                               # self test failed
 
 
 def test_chip_calibration_overwrites_a_zero_profile_but_keeps_a_restored_one():
-    with fx.emulator(autocal_s=0.1) as emu, fx.raw_port(emu) as p:
-        to_mode(p, reg.MODE_NDOF)
-        time.sleep(0.15)
+    # the default 2 s until the chip writes its learnt offsets, on the chip's clock
+    with fx.emulator(clock=fx.StepClock()) as emu, fx.raw_port(emu) as p:
+        to_mode(p, reg.MODE_NDOF, emu)
+        emu.clock.advance(emu.autocal_s - 0.1)
+        rd(p, reg.CALIB_STAT, 1)
+        assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == bytes(22)                   # not yet
+        emu.clock.advance(0.2)
         rd(p, reg.CALIB_STAT, 1)
         assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == emu.learned_offsets
-        to_mode(p, reg.MODE_CONFIG)
+        to_mode(p, reg.MODE_CONFIG, emu)
         mine = fx.profile(2)
         assert wr(p, reg.ACC_OFFSET_X_LSB, mine) == OK
-        to_mode(p, reg.MODE_NDOF)
-        time.sleep(0.15)
+        to_mode(p, reg.MODE_NDOF, emu)
+        emu.clock.advance(emu.autocal_s + 0.1)
         rd(p, reg.CALIB_STAT, 1)
         assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == mine
 
 
 def test_offsets_written_while_the_clock_switches_are_lost():
-    with fx.emulator(clk_switch_s=0.1) as emu, fx.raw_port(emu) as p:
+    with fx.emulator(clk_switch_s=0.1, clock=fx.StepClock()) as emu, fx.raw_port(emu) as p:
         assert wr(p, reg.SYS_TRIGGER, bytes([reg.TRIG_CLK_SEL])) == OK
         assert rd(p, reg.SYS_CLK_STATUS, 1) == b"\x01"
         assert wr(p, reg.ACC_OFFSET_X_LSB, fx.profile(2)) == OK               # acknowledged ...
         assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == bytes(22)                   # ... and lost
-        time.sleep(0.12)
+        emu.clock.advance(0.12)
         assert rd(p, reg.SYS_CLK_STATUS, 1) == b"\x00"
         assert wr(p, reg.ACC_OFFSET_X_LSB, fx.profile(2)) == OK
         assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == fx.profile(2)
@@ -209,7 +223,7 @@ def test_reply_takes_its_wire_time():
 
 
 def test_fault_switches_on_raw_frames():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
+    with fx.emulator(clock=fx.StepClock()) as emu, fx.raw_port(emu) as p:
         emu.force_status(0x02, count=2)
         assert fx.xfer(p, encode_read(reg.CHIP_ID, 1), 3) == status(0x02)
         assert fx.xfer(p, encode_read(reg.CHIP_ID, 1), 3) == status(0x02)
@@ -225,7 +239,7 @@ def test_fault_switches_on_raw_frames():
         emu.faults.garbage_rate = 0.0
         emu.stall(0.2)
         assert fx.xfer(p, encode_read(reg.CHIP_ID, 1), 3) == b""
-        time.sleep(0.2)
+        emu.clock.advance(0.2)
         assert rd(p, reg.CHIP_ID, 1) == b"\xA0"
 
 
@@ -246,3 +260,30 @@ def test_calibration_values_out_of_range_are_not_stored():
         assert wr(p, reg.ACC_OFFSET_X_LSB, bytes(bad)) == OK
         back = rd(p, reg.ACC_OFFSET_X_LSB, 22)
         assert back[10:12] == good[10:12] and back[0:2] == b"\x10\x00"
+
+
+def test_the_chip_model_alone_keeps_the_datasheet_times_on_its_clock():
+    # no pty: one decoded frame at a time, every deadline on the injected clock
+    clock = fx.StepClock()
+    chip = Bno055Chip(clock=clock)
+    assert chip.booting(clock())
+    clock.advance(reg.POWER_ON_S)
+    assert not chip.booting(clock())
+    assert chip.transact(reg.CMD_WRITE, reg.OPR_MODE, 1, bytes([reg.MODE_NDOF]), False) == OK
+    clock.advance(reg.CONFIG_TO_ANY_S * 0.5 - 0.001)
+    def sys_status() -> int:
+        reply = chip.transact(reg.CMD_READ, reg.SYS_STATUS, 1, b"", False)
+        assert reply[:2] == bytes((0xBB, 1))
+        return reply[2]
+
+    assert sys_status() == reg.SYS_STATUS_IDLE                                # old mode, switching
+    clock.advance(0.002)
+    assert sys_status() == reg.SYS_STATUS_FUSION
+    reset = bytes([reg.TRIG_RST_SYS])
+    assert chip.transact(reg.CMD_WRITE, reg.SYS_TRIGGER, 1, reset, False) == status(0x05)  # CONFIG only
+    assert chip.transact(reg.CMD_WRITE, reg.OPR_MODE, 1, bytes([reg.MODE_CONFIG]), False) == OK
+    clock.advance(reg.ANY_TO_CONFIG_S)
+    assert chip.transact(reg.CMD_WRITE, reg.SYS_TRIGGER, 1, reset, False) is None     # no reply
+    assert chip.booting(clock()) and chip.mode == reg.MODE_CONFIG
+    with pytest.raises(TypeError, match="clock"):
+        Bno055Chip(clock=0.0)
