@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import struct
+import termios
 import threading
 import time
 
@@ -23,9 +24,13 @@ from core.samples import CalibLevels, ImuSample
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
 from drivers.bno055.errors import Bno055Error, CalibrationRejected, ChipReset
+from drivers.bno055.registers import decode_calib_stat, encode_calib_stat
 from drivers.errors import BusOverRun, DeviceNotFound, DriverError, FramingError, ReplyTimeout, TransportError
 
 log = logging.getLogger(__name__)
+
+# termios.error is no OSError: pyserial's flush raises it when the device has vanished
+_PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 
 _BURST = struct.Struct("<3h3h3h3h4h3h3hb6B")   # 0x08..0x3A, 51 bytes
 assert _BURST.size == reg.BURST_LEN
@@ -193,7 +198,7 @@ class BNO055:
             if self._port is not None:
                 try:
                     self._port.close()
-                except (serial.SerialException, OSError):
+                except _PORT_ERRORS:
                     log.debug("closing %s failed", self.port_url, exc_info=True)
                 self._port = None
             if self._pin is not None:
@@ -248,7 +253,7 @@ class BNO055:
                     last_exc, last_status = e, None
                     self._resync(port)
                     continue
-                except (serial.SerialException, OSError) as e:
+                except _PORT_ERRORS as e:
                     raise self._port_failed(e) from e
                 last_status, last_exc = status, None
                 expected = _READ_STATUSES if read_len is not None else _WRITE_STATUSES
@@ -299,7 +304,7 @@ class BNO055:
             port.reset_input_buffer()
             time.sleep(_RESYNC_WAIT_S)
             port.reset_input_buffer()
-        except (serial.SerialException, OSError) as e:
+        except _PORT_ERRORS as e:
             raise self._port_failed(e) from e
 
     # ------------------------------------------------------------------ set-up steps
@@ -324,7 +329,7 @@ class BNO055:
             try:
                 port.reset_input_buffer()
                 protocol.send(port, protocol.encode_write(reg.SYS_TRIGGER, bytes([reg.TRIG_RST_SYS])))
-            except (serial.SerialException, OSError) as e:
+            except _PORT_ERRORS as e:
                 raise self._port_failed(e) from e
         self._mode = reg.MODE_CONFIG
         time.sleep(0.02)   # the chip answers nothing from here until it has booted (~650 ms)
@@ -351,7 +356,7 @@ class BNO055:
                 except (ReplyTimeout, FramingError) as e:
                     last = str(e)
                     reply = None
-                except (serial.SerialException, OSError) as e:
+                except _PORT_ERRORS as e:
                     raise self._port_failed(e) from e
                 if isinstance(reply, bytes):
                     chip = reply[0]
@@ -563,18 +568,6 @@ class BNO055:
         return {"sys_status": status, "sys_status_name": reg.SYS_STATUS_NAMES.get(status, "unknown"),
                 "sys_err": err, "sys_err_name": reg.SYS_ERR_NAMES.get(err, "unknown"),
                 "self_test": st, "clock_busy": bool(clk & reg.CLK_STATUS_BUSY), "mode": mode}
-
-
-def decode_calib_stat(b: int) -> CalibLevels:
-    """CALIB_STAT byte -> levels (sys bits 7:6, gyro 5:4, accel 3:2, mag 1:0; datasheet 4.3.54)."""
-    return CalibLevels(sys=(b >> reg.CALIB_SYS_SHIFT) & 3, gyro=(b >> reg.CALIB_GYR_SHIFT) & 3,
-                       accel=(b >> reg.CALIB_ACC_SHIFT) & 3, mag=(b >> reg.CALIB_MAG_SHIFT) & 3)
-
-
-def encode_calib_stat(levels: CalibLevels) -> int:
-    """Inverse of ``decode_calib_stat``."""
-    return ((levels.sys & 3) << reg.CALIB_SYS_SHIFT | (levels.gyro & 3) << reg.CALIB_GYR_SHIFT
-            | (levels.accel & 3) << reg.CALIB_ACC_SHIFT | (levels.mag & 3) << reg.CALIB_MAG_SHIFT)
 
 
 __all__ = ["BNO055", "check_axis_remap", "decode_calib_stat", "encode_calib_stat"]

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from core.samples import CalibLevels
+
 # --- UART protocol (4.7 "UART protocol", tables 4-9 .. 4-11) ---------------------------------
 START_BYTE = 0xAA          # every host command starts with it
 CMD_WRITE = 0x00           # AA 00 reg len data... -> EE status
@@ -270,3 +272,15 @@ WRITABLE_P0 = frozenset({PAGE_ID, UNIT_SEL, OPR_MODE, PWR_MODE, SYS_TRIGGER, TEM
                         | set(range(SIC_MATRIX_0_LSB, ACC_OFFSET_X_LSB))
                         | set(range(ACC_OFFSET_X_LSB, ACC_OFFSET_X_LSB + N_OFFSETS)))
 WRITABLE_P1 = frozenset({PAGE_ID} | set(range(P1_ACC_CONFIG, 0x20)))
+
+
+def decode_calib_stat(b: int) -> CalibLevels:
+    """CALIB_STAT byte -> levels (sys bits 7:6, gyro 5:4, accel 3:2, mag 1:0; datasheet 4.3.54)."""
+    return CalibLevels(sys=(b >> CALIB_SYS_SHIFT) & 3, gyro=(b >> CALIB_GYR_SHIFT) & 3,
+                       accel=(b >> CALIB_ACC_SHIFT) & 3, mag=(b >> CALIB_MAG_SHIFT) & 3)
+
+
+def encode_calib_stat(levels: CalibLevels) -> int:
+    """Inverse of ``decode_calib_stat``."""
+    return ((levels.sys & 3) << CALIB_SYS_SHIFT | (levels.gyro & 3) << CALIB_GYR_SHIFT
+            | (levels.accel & 3) << CALIB_ACC_SHIFT | (levels.mag & 3) << CALIB_MAG_SHIFT)

@@ -89,12 +89,9 @@ def encode_outputs(s: ImuSample, *, units: int, axis_config: int, axis_sign: int
         quat = np.zeros(4)
     temp = s.temp_c * 1.8 + 32.0 if units & reg.UNIT_TEMP_F else s.temp_c
     temp_lsb = reg.TEMP_LSB_PER_F if units & reg.UNIT_TEMP_F else reg.TEMP_LSB_PER_C
-    # lazily: the driver is the host side; the emulator only borrows its CALIB_STAT packing
-    from drivers.bno055.driver import encode_calib_stat
-
     vals = [i16(v) for v in (*acc, *mag, *gyr, *eul, *quat, *lia, *grv)]
     t8 = int(max(-128, min(127, round(temp * temp_lsb))))
-    return struct.pack(OUTPUT_BLOCK, *vals, t8, encode_calib_stat(s.calib))
+    return struct.pack(OUTPUT_BLOCK, *vals, t8, reg.encode_calib_stat(s.calib))
 
 
 def register_key(vals) -> tuple[int, ...]:
