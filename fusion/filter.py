@@ -48,7 +48,7 @@ STATES = ("initializing", "tracking", "coasting", "lost", "vision_only")
 
 
 # An IMU silence this many times max_imu_gap_s is not integrated across: reinitialise at the next fix.
-LONG_GAP_FACTOR = 5.0
+LONG_GAP_FACTOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -119,7 +119,10 @@ class FilterOptions:
     yaw_offset_tau_s : float
         Time constant of the yaw-offset estimate for attitude_source "full", s.
     max_imu_gap_s : float
-        A gap between IMU samples longer than this is logged and counted.
+        A gap between IMU samples longer than this is logged and counted, and widens the
+        covariance by what the rig may have done in it: ``gap_accel_sigma`` (m/s^2) and
+        ``gap_rate_sigma`` (rad/s) held through the gap. A gap of more than 10 times it ends
+        in a reinitialisation at the next fix.
     """
 
     noise: ImuNoise = ImuNoise()
@@ -148,6 +151,8 @@ class FilterOptions:
     attitude_rate_hz: float = 10.0
     yaw_offset_tau_s: float = 5.0
     max_imu_gap_s: float = 0.1
+    gap_accel_sigma: float = 1.0
+    gap_rate_sigma: float = 0.2
     consistency: ConsistencyOptions = ConsistencyOptions()
 
     def __post_init__(self) -> None:
@@ -162,7 +167,7 @@ class FilterOptions:
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
                      "tracking_timeout_s", "tracking_sigma_m", "lost_sigma_m", "attitude_sigma_rad",
                      "attitude_rate_hz", "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px",
-                     "divergence_s"):
+                     "divergence_s", "gap_accel_sigma", "gap_rate_sigma"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterOptions.{name} must be > 0, got {v!r}")
@@ -353,6 +358,8 @@ class PoseFilter:
                     # integrating across a long silence is meaningless: start again at the next fix
                     self._needs_reinit = f"IMU gap of {gap:.2f} s"
             e.x, e.P = self._step(prev, e)
+            if gap > self.options.max_imu_gap_s:
+                e.P = self._gap_inflated(e.P, gap)
             self._maybe_attitude(e, sample)
         self._append(e)
 
@@ -371,6 +378,20 @@ class PoseFilter:
         if self._hist[k - 1].x is not None:
             self._repropagate(k - 1)
         return True
+
+    def _gap_inflated(self, P: np.ndarray, gap: float) -> np.ndarray:
+        """The covariance after a gap in the IMU stream (a starved host, a UART stall): what the
+        rig did in it is unknown beyond the two readings that bound it, an acceleration of
+        ``gap_accel_sigma`` and a rate of ``gap_rate_sigma`` held through it."""
+        sa, sw = self.options.gap_accel_sigma, self.options.gap_rate_sigma
+        P = P.copy()
+        k = np.arange(3)
+        P[P_SL, P_SL][k, k] += (0.5 * sa * gap * gap) ** 2
+        P[V_SL, V_SL][k, k] += (sa * gap) ** 2
+        P[P_SL, V_SL][k, k] += 0.5 * sa * sa * gap**3
+        P[V_SL, P_SL][k, k] += 0.5 * sa * sa * gap**3
+        P[TH_SL, TH_SL][k, k] += (sw * gap) ** 2
+        return P
 
     def _step(self, prev: _Entry, e: _Entry) -> tuple[NominalState, np.ndarray]:
         dt = (e.t_ns - prev.t_ns) * 1e-9

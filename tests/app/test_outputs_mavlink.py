@@ -278,7 +278,7 @@ def test_a_simulated_run_streams_odometry_at_the_camera_rate_and_counts_a_reinit
     # the body is the camera itself: its pose is the truth, in NED
     out.T_body_cam = Pose(CAM_ORIENTATIONS["forward"], np.zeros(3))
     states = _States()
-    rig = _Gap(sim_rig(duration_s=2.5, fps=10.0), 1.0, 1.7)
+    rig = _Gap(sim_rig(duration_s=3.0, fps=10.0), 1.0, 2.2)
     result = run_with_outputs(rig, [states, out], options=pipeline_options(Config()))
     rx.read(timeout=1.0)
     odo = rx.of("ODOMETRY")
@@ -289,7 +289,7 @@ def test_a_simulated_run_streams_odometry_at_the_camera_rate_and_counts_a_reinit
     assert len(odo) == len(sendable) >= 10 and h["counts"]["sent"] == len(odo)
     assert [m.time_usec for m in odo] == [f[1] for f in sendable]  # none from other states
     dt = np.diff([m.time_usec for m in odo]) * 1e-6
-    assert abs(np.median(dt) - 1.0 / fps) < 0.02 and dt.max() > 0.6  # a frame's message, sensor time
+    assert abs(np.median(dt) - 1.0 / fps) < 0.02 and dt.max() > 1.1  # a frame's message, sensor time
     # a reinitialisation after the IMU gap, and the counter says so
     assert sorted({m.reset_counter for m in odo}) == [1, 2]
     assert [m.reset_counter for m in odo] == sorted(m.reset_counter for m in odo)

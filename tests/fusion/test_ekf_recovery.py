@@ -34,3 +34,32 @@ def test_long_imu_gap_reinitialises_at_the_next_fix():
     assert st["reinit_count"] == 1 and "IMU gap" in st["reinit_reason"]
     t, u, truth = after[-1]
     assert np.linalg.norm(u.estimate.T_world_cam.t - truth.t) < 0.02
+
+
+def test_a_starved_hosts_imu_gap_widens_the_covariance_and_keeps_the_filter():
+    """A 0.6 s hole in the IMU stream (a loaded CPU): no reinitialisation; the position's
+    covariance widens by what the rig may have done meanwhile, and the next fixes pull it back."""
+    sc = Scenario(duration_s=6.0, seed=5)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext, FilterOptions())
+    sig_before = sig_after = None
+    ups = []
+    for ev in events:
+        if ev[0] == "imu":
+            if 3.0e9 <= ev[1].t_ns < 3.6e9:
+                continue
+            f.add_imu(ev[1])
+            if ev[1].t_ns >= 3.6e9 and sig_after is None:
+                sig_after = np.linalg.norm(f.estimate_at(ev[1].t_ns).sigma_position_m)
+        else:
+            _, t_ns, dets, tp, truth = ev
+            if 3.0e9 <= t_ns < 3.6e9:
+                continue
+            if t_ns < 3.0e9:
+                sig_before = np.linalg.norm(f.add_frame(t_ns, dets, tp).estimate.sigma_position_m)
+                continue
+            ups.append((t_ns, f.add_frame(t_ns, dets, tp), truth))
+    assert f.status()["reinit_count"] == 0
+    assert sig_after > 10 * sig_before and sig_after > 0.1  # 1 m/s^2 held for 0.6 s: 18 cm
+    t, u, truth = ups[-1]
+    assert np.linalg.norm(u.estimate.T_world_cam.t - truth.t) < 0.02
