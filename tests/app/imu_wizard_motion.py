@@ -102,7 +102,8 @@ class EmulatedServer:
         self.emulator.stop()
 
 
-def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0) -> EmulatedServer:
+def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0,
+                          motion: ScriptedMotion | None = None) -> EmulatedServer:
     """Emulated BNO055 on a pty (scripted motion) -> real driver -> live rig -> runtime -> waitress."""
     from live_server_fixtures import free_port
 
@@ -115,7 +116,7 @@ def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0
     from drivers.bno055.live import LiveImuSource
     from drivers.live_rig import LiveRig
 
-    motion = ScriptedMotion()
+    motion = motion or ScriptedMotion()
     emu = Bno055Emulator(motion, autocal_s=None, boot_s=0.05).start()
     store = CalibrationStore(config_dir / "calibration.json")
     rig = LiveRig(LiveImuSource(emu.port, calibration=None), None, Calibration(), TagMap())

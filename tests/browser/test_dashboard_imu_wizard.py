@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parents[1] / "app"))
 from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
-from imu_wizard_motion import start_emulated_server  # noqa: E402
+from imu_wizard_motion import ScriptedMotion, start_emulated_server  # noqa: E402
 from live_server_fixtures import TOKEN  # noqa: E402
 
 pytestmark = pytest.mark.browser
@@ -20,7 +20,8 @@ pytestmark = pytest.mark.browser
 def test_wizard_page_walks_steps_and_saves(tmp_path):
     chromium_or_skip()
     msg = "() => document.getElementById('action-msg').textContent.startsWith('{}')"
-    srv = start_emulated_server(tmp_path / "cfg", TOKEN)
+    # a long still phase: the page must see the restarted script at its first step, "gyro"
+    srv = start_emulated_server(tmp_path / "cfg", TOKEN, motion=ScriptedMotion(still_s=4.0))
     try:
         with browser_page(tmp_path) as (page, seen):
             page.goto(srv.url + f"/static/imu_wizard.html#token={TOKEN}", wait_until="domcontentloaded")
@@ -28,6 +29,8 @@ def test_wizard_page_walks_steps_and_saves(tmp_path):
             # chromium's start-up on a loaded host can outlast the first faces: script from here
             srv.motion.restart()
             page.click("#btn-start")
+            page.wait_for_function("() => { const li = document.querySelector('#steps li.current');"
+                                   " return li && li.dataset.step === 'gyro'; }", timeout=60_000)
             steps: list[str] = []
             t_end = time.monotonic() + srv.motion.total_s + 20
             while time.monotonic() < t_end:
@@ -41,7 +44,7 @@ def test_wizard_page_walks_steps_and_saves(tmp_path):
                     break
                 page.wait_for_timeout(150)
             order = ["gyro", "mag", "accel", "system", "done"]
-            assert steps and steps == order[order.index(steps[0]):], steps
+            assert steps == order, steps
             assert page.locator("#faces div.done").count() == 6
             assert page.locator("#complete").is_visible()
             assert "power-off" in page.locator("#power-warning").inner_text()
