@@ -73,7 +73,7 @@ def flask_settings(cfg) -> dict:
 # create_app with its traceback, rather than silently leaving its endpoints out.
 _BLUEPRINTS = ("app.api.pose", "app.api.imu", "app.api.status", "app.api.stream", "app.api.camera",
                "app.api.calibration", "app.api.wizard_imu", "app.api.docs", "app.api.recordings",
-               "app.api.recording_files", "app.api.wizard_camera")
+               "app.api.recording_files", "app.api.wizard_camera", "app.api.survey")
 
 
 def create_app(cfg=None, runtime=None, *, overrides: Mapping | None = None) -> Flask:

@@ -1,0 +1,420 @@
+"""The dashboard's survey workflow: a survey recording with live per-tag guidance, a background
+solve with progress, and the result held for review until it is accepted or discarded.
+
+States of a ``SurveySession`` (``state``):
+
+- ``idle``: nothing recorded yet (or the last result was accepted);
+- ``recording``: a survey recording runs (through ``Runtime.start_recording``, the path of
+  ``POST /recordings``), and ``SurveyGuidance`` counts each tag's views from the live frames;
+- ``recorded``: the recording is finished and can be solved (also after a discard);
+- ``solving``: ``app.commands.survey.read_frames`` and ``fusion.survey.survey`` run on a thread;
+- ``solved``: a result waits for accept or discard;
+- ``failed``: the last solve failed (its error is kept); the recording can be solved again.
+
+The guidance's thresholds are the solver's: a tag needs ``SurveyOptions.min_views`` adjusted
+frames shared with another tag (fewer are refused as "too few views"). ``fusion.survey`` does not
+refuse on the spread of viewing angles, but a tag seen from one direction only has a depth and
+tilt the adjustment barely constrains; ``MIN_SPREAD_DEG`` is the guidance's own bar for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibration_store.schema import TagMap
+from fusion.survey import SurveyOptions
+
+log = logging.getLogger(__name__)
+
+# Guidance only (the solver refuses on views, not on spread): 15 deg between the most different
+# viewing directions of a tag is a sweep that crosses in front of it, not a pass by one side.
+MIN_SPREAD_DEG = 15.0
+_MAX_DIRECTIONS = 300  # per tag, for the spread (the pairwise maximum on at most this many)
+
+# Overall progress 0..1 from the stages' own (done, total): reading and detecting is the long part
+# on a Pi, then the solver's stages (a refusal round restarts the passes: progress never falls).
+_STAGES = (("detect tags", 0.0, 0.45), ("initialise cameras", 0.45, 0.5),
+           ("adjust (pass 1 of 2)", 0.5, 0.75), ("adjust (pass 2 of 2)", 0.75, 1.0))
+
+
+class SurveyConflict(RuntimeError):
+    """The call does not fit the session's state (answered 409 with this message)."""
+
+
+def _directions_in_tag(corners_px: np.ndarray, size: float, camera) -> np.ndarray | None:
+    """Unit vector from the tag to the camera, tag frame, from one view (IPPE square PnP)."""
+    h = size / 2.0
+    obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, np.asarray(corners_px, float), camera.K, camera.dist,
+                                                flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if n == 0:
+        return None
+    best = int(np.argmin(np.asarray(errs).ravel()))
+    R_cam_tag = cv2.Rodrigues(rvecs[best])[0]
+    p_tag_cam = -R_cam_tag.T @ tvecs[best].ravel()  # the camera's centre in the tag frame
+    norm = float(np.linalg.norm(p_tag_cam))
+    return None if norm <= 0 else p_tag_cam / norm
+
+
+def max_pairwise_angle_deg(d: np.ndarray) -> float:
+    """Largest angle between two unit vectors of ``d`` (N, 3), deg."""
+    if len(d) < 2:
+        return 0.0
+    c = np.clip(d @ d.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(c.min())))
+
+
+class SurveyGuidance:
+    """An output (``app.outputs.base`` protocol) counting each tag's views while a survey records.
+
+    A view, as the solver counts it, is a frame where the tag is seen with another tag.
+    ``read_frames`` keeps every ``ceil(frames / max_frames)``-th frame of the recording, so the
+    views the solver will have are estimated on that stride (``views_expected``).
+    """
+
+    name = "survey_guidance"
+
+    def __init__(self, options: SurveyOptions | None = None):
+        self.options = options or SurveyOptions()
+        self._lock = threading.Lock()
+        self._camera = None
+        self._sizes: dict[int, float] = {}
+        self._default_size = 0.1
+        self._mapped: set[int] = set()
+        self._frames = 0
+        self._view_frames: dict[int, list[int]] = {}  # tag -> indexes of frames shared with another tag
+        self._directions: dict[int, list[np.ndarray]] = {}
+        self._seen: dict[int, int] = {}
+
+    # -- the output protocol (pipeline thread) -------------------------------------------------
+    def start(self, context) -> None:
+        with self._lock:
+            self._camera = context.calibration.camera
+            self._sizes = {t.id: t.size for t in context.tagmap.tags}
+            self._mapped = set(self._sizes)
+            if self._sizes:
+                self._default_size = float(np.median(list(self._sizes.values())))
+
+    def on_imu(self, sample) -> None:
+        pass
+
+    def on_frame(self, frame, result) -> None:
+        dets = list(result.detections)
+        with self._lock:
+            k = self._frames
+            self._frames += 1
+            camera = self._camera
+        if camera is None:
+            return
+        ids = {d.id for d in dets}
+        shared = len(ids) >= self.options.min_tags_per_frame
+        dirs = {}
+        for d in dets if shared else ():
+            size = self._sizes.get(d.id, self._default_size)
+            dirs[d.id] = _directions_in_tag(d.corners_px, size, camera)
+        with self._lock:
+            for tid in ids:
+                self._seen[tid] = self._seen.get(tid, 0) + 1
+                if shared:
+                    self._view_frames.setdefault(tid, []).append(k)
+                    if dirs.get(tid) is not None:
+                        self._directions.setdefault(tid, []).append(dirs[tid])
+
+    def health(self) -> dict:
+        with self._lock:
+            return {"state": "running", "frames": self._frames, "tags": len(self._seen)}
+
+    def close(self) -> None:
+        pass
+
+    # -- readers (any thread) ---------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """Per tag: frames seen, views (frames shared with another tag), the views the solver will
+        keep, the viewing-angle spread (deg) and whether it has enough; with the thresholds."""
+        opt = self.options
+        with self._lock:
+            n = self._frames
+            seen = dict(self._seen)
+            views = {t: list(v) for t, v in self._view_frames.items()}
+            dirs = {t: list(v) for t, v in self._directions.items()}
+            mapped = set(self._mapped)
+        stride = max(1, -(-n // opt.max_frames))
+        tags = []
+        for tid in sorted(seen):
+            v = views.get(tid, [])
+            expected = sum(1 for k in v if k % stride == 0)
+            d = np.array(dirs.get(tid, [])).reshape(-1, 3)
+            if len(d) > _MAX_DIRECTIONS:
+                d = d[np.linspace(0, len(d) - 1, _MAX_DIRECTIONS).round().astype(int)]
+            spread = max_pairwise_angle_deg(d)
+            tags.append({"id": tid, "mapped": tid in mapped, "frames_seen": seen[tid], "views": len(v),
+                         "views_expected": expected, "spread_deg": round(spread, 1),
+                         "enough_views": expected >= opt.min_views,
+                         "enough_spread": spread >= MIN_SPREAD_DEG,
+                         "enough": expected >= opt.min_views and spread >= MIN_SPREAD_DEG})
+        return {"frames": n, "stride": stride, "tags": tags,
+                "thresholds": {"min_views": opt.min_views, "min_tags_per_frame": opt.min_tags_per_frame,
+                               "max_frames": opt.max_frames, "min_spread_deg": MIN_SPREAD_DEG,
+                               "views_from": "fusion.survey refuses a tag with fewer adjusted frames "
+                                             "shared with another tag",
+                               "spread_from": "guidance only: fusion.survey reports the spread but "
+                                              "does not refuse on it"}}
+
+
+def _pose_view(pose) -> dict:
+    return {"position": [float(v) for v in pose.t], "orientation_wxyz": pose.to_dict()["orientation_wxyz"]}
+
+
+def result_view(result, prior: TagMap) -> dict:
+    """The review table of a ``fusion.survey.SurveyResult``: per tag its prior and surveyed pose,
+    1-sigma, moved distance and turn against the prior, status; refused tags with the reason."""
+    rep = result.report
+    surveyed = result.tagmap.by_id()
+    prior_by = prior.by_id()
+    tags = []
+    for t in rep["tags"]:
+        tid = t["id"]
+        row = {"id": tid, "status": t["status"], "mapped": t["mapped"], "anchor": t["anchor"],
+               "frames_adjusted": t["frames_adjusted"], "reason": t.get("reason"),
+               "prior": _pose_view(prior_by[tid].T_world_tag) if tid in prior_by else None,
+               "surveyed": None, "sigma_position_m": t.get("sigma_position_m"),
+               "sigma_orientation_rad": t.get("sigma_orientation_rad"),
+               "viewing_spread_deg": t.get("viewing_spread_deg"),
+               "reprojection_rms_px": t.get("reprojection_rms_px"),
+               "moved_m": t.get("moved_m"), "turned_deg": t.get("turned_deg"), "moved": bool(t.get("moved"))}
+        if t["status"] in ("surveyed", "anchor") and tid in surveyed:
+            row["surveyed"] = _pose_view(surveyed[tid].T_world_tag)
+        tags.append(row)
+    return {"tags": tags, "refused": rep["refused"], "moved": rep["moved"], "anchors": rep["anchors"],
+            "gauge": rep["gauge"], "frames_adjusted": rep["frames_adjusted"],
+            "reprojection_rms_px_before": rep["reprojection_rms_px_before"],
+            "reprojection_rms_px_after": rep["reprojection_rms_px_after"],
+            "solve_s": rep["wall_s"], "tagmap": result.tagmap.to_dict()}
+
+
+class SurveySession:
+    """One survey at a time on a running ``app.runtime.Runtime`` (see the module docstring).
+
+    Parameters
+    ----------
+    runtime : app.runtime.Runtime
+    folder : Path
+        Where survey recordings are written (the recordings folder: they are listed there too).
+    options : SurveyOptions, optional
+        The solver's options (and so the guidance's thresholds).
+    """
+
+    def __init__(self, runtime, folder: Path, options: SurveyOptions | None = None):
+        self.runtime = runtime
+        self.folder = Path(folder)
+        self.options = options or SurveyOptions()
+        self._lock = threading.RLock()  # status() is also answered from inside solve()
+        self.state = "idle"
+        self.path: Path | None = None
+        self.guidance: SurveyGuidance | None = None
+        self._thread: threading.Thread | None = None
+        self._progress = 0.0
+        self._stage: str | None = None
+        self._error: str | None = None
+        self._result = None  # (SurveyResult, prior TagMap)
+        self._view: dict | None = None
+        self._last_guidance: dict | None = None
+        self._accepted: dict | None = None
+        self._anchors: list[int] = []
+        self._started_solve: float | None = None
+        self.map_at_start: TagMap | None = None
+
+    # -- recording ------------------------------------------------------------------------------
+    def start(self) -> dict:
+        """Start a survey recording (SurveyConflict if a recording or a solve runs)."""
+        with self._lock:
+            self._sync_locked()
+            if self.state == "solving":
+                raise SurveyConflict("a survey solve is running; wait for it")
+            st = self.runtime.recording_status()
+            if st is not None and st.get("state") == "recording":
+                raise SurveyConflict("a recording is already running; stop it first")
+            self.folder.mkdir(parents=True, exist_ok=True)
+            path = self.folder / datetime.now(UTC).strftime("survey-%Y%m%d-%H%M%S.mcap")
+            n = 1
+            while path.exists():
+                path = self.folder / datetime.now(UTC).strftime(f"survey-%Y%m%d-%H%M%S-{n}.mcap")
+                n += 1
+            guidance = SurveyGuidance(self.options)
+            try:
+                status = self.runtime.start_recording(path)
+            except RuntimeError as exc:  # one recording at a time (the runtime's lock decides)
+                raise SurveyConflict(str(exc)) from None
+            self.runtime.add_output(guidance)
+            self.guidance, self.path = guidance, path
+            self.map_at_start = self.runtime.tagmap  # accept checks that nobody changed it since
+            self.state = "recording"
+            self._result = self._view = self._error = self._last_guidance = None
+            self._accepted = None
+            self._progress, self._stage = 0.0, None
+            log.info("survey recording started: %s", path)
+            return status
+
+    def stop(self) -> dict:
+        """Stop the survey recording (SurveyConflict when none runs)."""
+        with self._lock:
+            self._sync_locked()
+            if self.state != "recording":
+                raise SurveyConflict("no survey recording is running")
+            status = self.runtime.stop_recording()
+            self._end_recording_locked()
+            return status or {}
+
+    def _end_recording_locked(self) -> None:
+        if self.guidance is not None:
+            self.runtime.remove_output(self.guidance)
+            self._last_guidance = self.guidance.snapshot()
+            self.guidance = None
+        self.state = "recorded"
+
+    def _sync_locked(self) -> None:
+        """A survey recording stopped elsewhere (DELETE /recordings/current, disk full) is finished."""
+        if self.state != "recording":
+            return
+        st = self.runtime.recording_status()
+        if st is None or st.get("state") != "recording" or Path(st.get("path", "")) != self.path:
+            self._end_recording_locked()
+
+    # -- solving --------------------------------------------------------------------------------
+    def solve(self, anchors: list[int]) -> dict:
+        """Start the bundle adjustment of the finished recording on a thread."""
+        from fusion.survey import check_anchors
+
+        with self._lock:
+            self._sync_locked()
+            if self.state == "recording":
+                raise SurveyConflict("the survey is still recording; stop it first")
+            if self.state == "solving":
+                raise SurveyConflict("a survey solve is already running")
+            if self.state == "solved":
+                raise SurveyConflict("a survey result waits for review: accept or discard it first")
+            if self.path is None or self.state == "idle":
+                raise SurveyConflict("no survey recording to solve: start and stop one first")
+            from drivers.recording.format import RecordingError
+            from drivers.recording.reader import Recording
+
+            try:
+                rec = Recording(self.path)
+            except (RecordingError, ValueError, OSError) as exc:
+                raise SurveyConflict(f"the survey recording cannot be read: {exc}") from None
+            try:
+                check_anchors(rec.tagmap, anchors)
+            except ValueError as exc:
+                rec.close()
+                raise SurveyConflict(str(exc)) from None
+            self.state = "solving"
+            self._progress, self._stage, self._error = 0.0, "detect tags", None
+            self._anchors = list(anchors)
+            self._started_solve = time.monotonic()
+            self._thread = threading.Thread(target=self._solve, args=(rec, list(anchors)), daemon=True,
+                                            name="survey-solve")
+            self._thread.start()
+            return self.status()
+
+    def _tick(self, stage: str, done: int, total: int) -> None:
+        lo, hi = next(((a, b) for s, a, b in _STAGES if s == stage), (None, None))
+        if lo is None:
+            return
+        frac = 0.0 if total <= 0 else min(1.0, max(0.0, done / total))
+        with self._lock:
+            self._stage = stage
+            self._progress = max(self._progress, lo + (hi - lo) * frac)
+
+    def _solve(self, rec, anchors: list[int]) -> None:
+        from app.commands.survey import read_frames
+        from fusion.survey import SurveyError, survey
+
+        try:
+            try:
+                frames, _ = read_frames(rec, max_frames=self.options.max_frames, progress=self._tick)
+            finally:
+                rec.close()
+            result = survey(frames, rec.tagmap, rec.calibration.camera, anchors=anchors,
+                            options=self.options, progress=self._tick)
+            view = result_view(result, rec.tagmap)
+        except SurveyError as exc:
+            self._fail(str(exc))
+            return
+        except Exception as exc:  # noqa: BLE001 - a failed solve is a state the page shows, not a crash
+            log.exception("survey solve failed")
+            self._fail(f"{type(exc).__name__}: {exc}")
+            return
+        with self._lock:
+            self._result = (result, rec.tagmap)
+            self._view = view
+            self._progress, self._stage = 1.0, "done"
+            self.state = "solved"
+        log.info("survey solved: %d tags surveyed, %d refused, %d moved",
+                 sum(1 for t in view["tags"] if t["status"] == "surveyed"), len(view["refused"]),
+                 len(view["moved"]))
+
+    def _fail(self, error: str) -> None:
+        log.warning("survey solve failed: %s", error)
+        with self._lock:
+            self._error = error
+            self.state = "failed"
+
+    # -- review ---------------------------------------------------------------------------------
+    def take_result(self):
+        """(SurveyResult, the map in force when the survey started) of the solved survey
+        (SurveyConflict when there is none)."""
+        with self._lock:
+            if self.state != "solved" or self._result is None:
+                raise SurveyConflict("no survey result to accept: solve a survey recording first")
+            return self._result[0], self.map_at_start
+
+    def accepted(self, saved_to: str | None) -> None:
+        """The result was put in force: the session is idle again."""
+        with self._lock:
+            self._accepted = {"recording": None if self.path is None else self.path.name,
+                              "saved_to": saved_to, "at": datetime.now(UTC).isoformat(timespec="seconds")}
+            self._result = self._view = None
+            self.state = "idle"
+
+    def discard(self) -> None:
+        """Drop the result; the recording stays and can be solved again."""
+        with self._lock:
+            if self.state != "solved":
+                raise SurveyConflict("no survey result to discard")
+            self._result = self._view = None
+            self.state = "recorded"
+
+    def status(self) -> dict:
+        """The job state, the live guidance while recording (the last one after), progress, result."""
+        with self._lock:
+            self._sync_locked()
+            guidance = self.guidance.snapshot() if self.guidance is not None else self._last_guidance
+            body = {"state": self.state, "recording": None if self.path is None else self.path.name,
+                    "guidance": guidance,
+                    "progress": round(self._progress, 4) if self.state in ("solving", "solved") else None,
+                    "stage": self._stage if self.state == "solving" else None,
+                    "elapsed_s": (round(time.monotonic() - self._started_solve, 1)
+                                  if self.state == "solving" and self._started_solve else None),
+                    "anchors": self._anchors, "error": self._error, "result": self._view,
+                    "accepted": self._accepted}
+        if body["state"] == "recording":
+            body["recorder"] = self.runtime.recording_status()
+        return body
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Server shutdown: a survey recording is stopped; a solve thread is a daemon."""
+        with self._lock:
+            if self.state == "recording":
+                self.runtime.stop_recording()
+                self._end_recording_locked()
+        t = self._thread
+        if t is not None and t.is_alive() and math.isfinite(timeout):
+            t.join(timeout)
