@@ -8,6 +8,7 @@ const SITE_NAV = [
   ["/static/camera_wizard.html", "Camera wizard"],
   ["/static/calibration.html", "Calibration"],
   ["/static/recordings.html", "Recordings"],
+  ["/static/survey.html", "Survey"],
   ["/docs", "API"],
 ];
 const TOKEN_DIALOG = `<form method="dialog">
