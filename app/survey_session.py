@@ -200,6 +200,26 @@ def result_view(result, prior: TagMap) -> dict:
             "solve_s": rep["wall_s"], "tagmap": result.tagmap.to_dict()}
 
 
+def review_items(result, prior: TagMap) -> list[dict]:
+    """The 3D view's survey review (``app.outputs.viz3d.survey_primitives``'s input): per tag its
+    prior and surveyed pose, the world-frame position covariance and whether it moved."""
+    surveyed = result.tagmap.by_id()
+    prior_by = prior.by_id()
+    items = []
+    for t in result.report["tags"]:
+        tid = t["id"]
+        s = surveyed.get(tid) if t["status"] in ("surveyed", "anchor") else None
+        p = prior_by.get(tid)
+        if s is None and p is None:
+            continue
+        cov = result.covariance.get(tid)
+        items.append({"id": tid, "size": (s or p).size, "prior": None if p is None else p.T_world_tag,
+                      "surveyed": None if s is None else s.T_world_tag,
+                      "cov_position": None if cov is None else np.asarray(cov)[3:, 3:],
+                      "moved": bool(t.get("moved"))})
+    return items
+
+
 class SurveySession:
     """One survey at a time on a running ``app.runtime.Runtime`` (see the module docstring).
 
@@ -352,6 +372,7 @@ class SurveySession:
             log.exception("survey solve failed")
             self._fail(f"{type(exc).__name__}: {exc}")
             return
+        self._show_3d(review_items(result, rec.tagmap))
         with self._lock:
             self._result = (result, rec.tagmap)
             self._view = view
@@ -360,6 +381,17 @@ class SurveySession:
         log.info("survey solved: %d tags surveyed, %d refused, %d moved",
                  sum(1 for t in view["tags"] if t["status"] == "surveyed"), len(view["refused"]),
                  len(view["moved"]))
+
+    def _views_3d(self) -> list:
+        """The runtime's 3D view outputs (``app.outputs.viz3d.Viz3D``; none without one)."""
+        return [o for o in self.runtime.outputs if callable(getattr(o, "show_survey", None))]
+
+    def _show_3d(self, items: list[dict] | None) -> None:
+        for viz in self._views_3d():
+            try:
+                viz.show_survey(items) if items else viz.clear_survey()
+            except Exception:  # noqa: BLE001 - the 3D view is a review aid; the table has it all
+                log.exception("3D view: cannot show the survey")
 
     def _fail(self, error: str) -> None:
         log.warning("survey solve failed: %s", error)
@@ -383,6 +415,7 @@ class SurveySession:
                               "saved_to": saved_to, "at": datetime.now(UTC).isoformat(timespec="seconds")}
             self._result = self._view = None
             self.state = "idle"
+        self._show_3d(None)
 
     def discard(self) -> None:
         """Drop the result; the recording stays and can be solved again."""
@@ -391,6 +424,7 @@ class SurveySession:
                 raise SurveyConflict("no survey result to discard")
             self._result = self._view = None
             self.state = "recorded"
+        self._show_3d(None)
 
     def status(self) -> dict:
         """The job state, the live guidance while recording (the last one after), progress, result."""

@@ -23,6 +23,55 @@ log = logging.getLogger(__name__)
 
 UNWATCHED_TRACK_HZ = 5.0  # fused poses kept a second for the trajectory while no browser looks
 COLORS = {"fused": (30, 110, 255), "tag": (255, 140, 0), "truth": (40, 180, 60)}
+# Survey review: prior (grey wireframe) and surveyed tags side by side, with 1-sigma position
+# ellipsoids drawn this many times larger (true size is 0.3-10 mm: invisible in a 4 m scene).
+SURVEY_SIGMA_DRAW_SCALE = 10.0
+SURVEY_COLORS = {"prior": (150, 150, 150), "surveyed": (40, 120, 255), "moved": (235, 50, 40)}
+
+
+def survey_primitives(tags: list[dict]) -> list[dict]:
+    """What the 3D view draws for a survey review, as plain data (the drawing thread hands it to viser).
+
+    Parameters
+    ----------
+    tags : list of dict
+        Per tag: ``id``, ``size`` (m), ``prior`` and ``surveyed`` (``core.geometry.Pose`` or None),
+        ``cov_position`` ((3, 3) world-frame position covariance, m^2, or None), ``moved`` (bool).
+
+    Returns
+    -------
+    list of dict
+        ``kind`` "prior" / "surveyed" (a tag-sized box at ``position``, ``wxyz``), "ellipsoid"
+        (a unit sphere scaled by ``scale`` along the axes ``wxyz``: the 1-sigma ellipsoid times
+        ``SURVEY_SIGMA_DRAW_SCALE``) or "shift" (a segment from the prior to the surveyed position);
+        each with ``name`` and ``color``.
+    """
+    out = []
+    for t in tags:
+        tid, size = int(t["id"]), float(t["size"])
+        color = SURVEY_COLORS["moved" if t.get("moved") else "surveyed"]
+        prior, surveyed = t.get("prior"), t.get("surveyed")
+        if prior is not None:
+            out.append({"kind": "prior", "name": f"/survey/prior/{tid}", "color": SURVEY_COLORS["prior"],
+                        "size": size, "position": tuple(prior.t), "wxyz": tuple(rotmat_to_quat(prior.R))})
+        if surveyed is None:
+            continue
+        out.append({"kind": "surveyed", "name": f"/survey/surveyed/{tid}", "color": color, "size": size,
+                    "position": tuple(surveyed.t), "wxyz": tuple(rotmat_to_quat(surveyed.R)),
+                    "label": f"{tid}" + (" moved" if t.get("moved") else "")})
+        C = t.get("cov_position")
+        if C is not None and np.all(np.isfinite(C)):
+            w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
+            if np.linalg.det(V) < 0:
+                V[:, 0] = -V[:, 0]  # a rotation, not a reflection
+            radii = np.sqrt(np.clip(w, 0.0, None)) * SURVEY_SIGMA_DRAW_SCALE
+            out.append({"kind": "ellipsoid", "name": f"/survey/sigma/{tid}", "color": color,
+                        "position": tuple(surveyed.t), "wxyz": tuple(rotmat_to_quat(V)),
+                        "scale": tuple(float(max(r, 1e-4)) for r in radii)})
+        if prior is not None:
+            out.append({"kind": "shift", "name": f"/survey/shift/{tid}", "color": color,
+                        "points": np.array([[prior.t, surveyed.t]], dtype=np.float32)})
+    return out
 
 
 class ThinnedTrack:
@@ -153,6 +202,9 @@ class Viz3D:
         self._t_fused = 0.0
         # whether a browser has the view open (set by the drawing thread): nothing is drawn for nobody
         self._watched = False
+        self._survey: list[dict] = []  # survey_primitives() to show; drawn by the drawing thread
+        self._survey_version = 0
+        self._survey_drawn = 0
 
     # -- the output protocol (pipeline thread) ----------------------------------------------
     def open(self) -> None:
@@ -251,6 +303,49 @@ class Viz3D:
             except Exception:  # noqa: BLE001 - shutting down
                 log.exception("stopping viser")
 
+    # -- survey review (any thread) ------------------------------------------------------------
+    def show_survey(self, tags: list[dict]) -> None:
+        """Show a survey's prior and surveyed tags side by side (``survey_primitives``) until
+        ``clear_survey``; drawn by the view's thread at its next update."""
+        prims = survey_primitives(tags)
+        with self._poses_lock:
+            self._survey = prims
+            self._survey_version += 1
+
+    def clear_survey(self) -> None:
+        with self._poses_lock:
+            self._survey = []
+            self._survey_version += 1
+
+    def _draw_survey(self) -> None:
+        with self._poses_lock:
+            prims, version = list(self._survey), self._survey_version
+        if version == self._survey_drawn:
+            return
+        self._survey_drawn = version
+        sc = self.server.scene
+        try:
+            sc.remove_by_name("/survey")
+        except Exception:  # noqa: BLE001 - nothing drawn yet
+            pass
+        if not prims:
+            return
+        sc.add_frame("/survey", show_axes=False)
+        for p in prims:
+            if p["kind"] in ("prior", "surveyed"):
+                prior = p["kind"] == "prior"
+                sc.add_box(p["name"], color=p["color"], dimensions=(p["size"], p["size"], 0.004),
+                           wireframe=prior, opacity=None if prior else 0.8, wxyz=p["wxyz"],
+                           position=p["position"])
+                if not prior:
+                    sc.add_label(p["name"] + "/id", p["label"], position=(0.0, 0.0, 0.02))
+            elif p["kind"] == "ellipsoid":
+                sc.add_icosphere(p["name"], radius=1.0, color=p["color"], subdivisions=2, scale=p["scale"],
+                                 opacity=0.35, wxyz=p["wxyz"], position=p["position"])
+            else:
+                sc.add_line_segments(p["name"], p["points"], p["color"], thickness=3.0,
+                                     thickness_units="screen")
+
     def _draw_tagmap(self) -> None:
         tagmap = self.context.tagmap
         self._tagmap_drawn = tagmap
@@ -295,6 +390,7 @@ class Viz3D:
         ctx = self.context
         if ctx.tagmap is not self._tagmap_drawn:
             self._draw_tagmap()
+        self._draw_survey()
         with self._poses_lock:
             latest = dict(self._poses)
         poses = {"fused": _pq(latest["fused"]), "tag": _pq(latest["tag"]), "truth": _pq(latest["truth"])}

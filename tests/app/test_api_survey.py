@@ -3,9 +3,13 @@ solve again, accept into tagmap.json with history; the 409s of calls out of turn
 
 from __future__ import annotations
 
+import sys
 import time
+from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
 
 TOKEN = "survey-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -14,6 +18,8 @@ ROUTES = ("start", "stop", "solve", "accept", "discard")
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
+    from live_server_fixtures import free_port
+
     from app.compose import build_runtime
     from app.config import Config
     from app.server import create_app
@@ -23,7 +29,12 @@ def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("survey")
     data = root / "data"
     data.mkdir()
+    from app.outputs.viz3d import Viz3D
+
     rt = build_runtime(Config(), SimRig("survey", seed=0, realtime=True))
+    viz = Viz3D(host="127.0.0.1", port=free_port(), rate_hz=10.0)
+    viz.open()
+    rt.add_output(viz)
     rt.start()
     app = create_app(overrides={
         "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
@@ -31,7 +42,7 @@ def setup(tmp_path_factory):
     store = TagMapStore(root / "c" / "tagmap.json")
     store.save(rt.tagmap)  # the hand-measured map on disk, as a live server has it
     app.extensions["seapose.tagmap_store"] = store
-    yield app.test_client(), rt, store, data
+    yield app.test_client(), rt, store, data, viz
     rt.stop()
 
 
@@ -95,7 +106,7 @@ def test_openapi_documents_every_survey_route(setup):
 
 
 def test_record_solve_discard_solve_accept(setup):
-    client, rt, store, data = setup
+    client, rt, store, data, viz = setup
     prior = rt.tagmap
     r = client.post("/api/v1/survey/start", headers=AUTH)
     assert r.status_code == 201, r.get_json()
@@ -153,8 +164,18 @@ def test_record_solve_discard_solve_accept(setup):
             assert t["prior"] is not None and t["moved_m"] is not None
     for t in res["refused"]:
         assert t["reason"]
+
+    # the review in the 3D view: prior and surveyed side by side, the sigma ellipsoids
+    def drawn(prefix: str) -> list[str]:
+        return [n for n in list(viz.server.scene._handle_from_node_name) if n.startswith(prefix)]
+
+    ids = [t["id"] for t in surveyed]
+    wait_for(lambda: len(drawn("/survey/sigma/")) == len(ids), 60, "the sigma ellipsoids in the 3D view")
+    assert {f"/survey/surveyed/{i}" for i in ids} <= set(drawn("/survey/surveyed/"))
+    assert {f"/survey/prior/{t['id']}" for t in surveyed if t["mapped"]} <= set(drawn("/survey/prior/"))
     assert client.post("/api/v1/survey/discard", headers=AUTH).status_code == 200
     assert state(client)["result"] is None
+    wait_for(lambda: not drawn("/survey"), 60, "the review gone from the 3D view")
     assert client.post("/api/v1/survey/accept", headers=AUTH).status_code == 409
     assert client.post("/api/v1/survey/discard", headers=AUTH).status_code == 409
 
