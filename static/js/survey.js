@@ -5,6 +5,7 @@
   const S = window.Seapose;
   const BASE = "/api/v1/survey";
   let timer = null;
+  let lastState = null;
 
   function say(text, cls) { $("sv-msg").textContent = text || ""; $("sv-msg").className = cls || "muted"; }
   const xyz = (p) => p ? p.position.map((v) => v.toFixed(3)).join(", ") : "–";
@@ -69,6 +70,9 @@
   }
 
   function show(st) {
+    if (lastState === "solving" && st.state === "solved") say("Solved: review the table (and the Dashboard's 3D view), then accept or discard.", "ok");
+    if (lastState === "solving" && st.state === "failed") say("The solve failed: " + st.error, "bad");
+    lastState = st.state;
     steps(st.state);
     $("state").textContent = st.state === "idle" ? "survey" : st.state;
     $("state").className = "pill" + ({ recording: " bad", solving: " warn", solved: " ok", failed: " bad" }[st.state] || "");
