@@ -269,8 +269,12 @@ class SurveySession:
                 path = self.folder / datetime.now(UTC).strftime(f"survey-%Y%m%d-%H%M%S-{n}.mcap")
                 n += 1
             guidance = SurveyGuidance(self.options)
+            from drivers.recording.writer import RecorderError
+
             try:
                 status = self.runtime.start_recording(path)
+            except RecorderError:
+                raise  # the recorder could not start (disk space, the file): the caller says which
             except RuntimeError as exc:  # one recording at a time (the runtime's lock decides)
                 raise SurveyConflict(str(exc)) from None
             self.runtime.add_output(guidance)

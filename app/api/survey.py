@@ -12,7 +12,7 @@ import logging
 
 from flask import Blueprint, abort, current_app, jsonify, request
 
-from app.api import get_runtime, json_object
+from app.api import InsufficientStorage, get_runtime, json_object
 from app.auth import require_token
 from app.openapi import json_response, operation
 
@@ -62,9 +62,20 @@ def get_survey():
 @require_token
 def start_survey():
     """Start a survey recording (409 if a recording or a solve runs)."""
+    from drivers.recording.writer import InsufficientSpace, RecorderError
+
     _body(set())
     s = session()
-    _conflicts(s.start)
+    try:
+        _conflicts(s.start)
+    except InsufficientSpace as exc:
+        raise InsufficientStorage(description=str(exc)) from None
+    except RecorderError as exc:
+        abort(409, description=str(exc))
+    except OSError as exc:
+        log.exception("cannot start a survey recording in %s", s.folder)
+        raise InsufficientStorage(description=f"cannot write to the recordings folder: "
+                                              f"{exc.strerror or exc}") from None
     return jsonify(s.status()), 201
 
 
@@ -144,7 +155,7 @@ OPENAPI_PATHS: dict = {
         tag="survey", op_id="getSurvey", ok=_STATE, codes=(503,))},
     "/api/v1/survey/start": {"post": operation(
         "Start a survey recording (one recording at a time)", tag="survey", op_id="startSurvey",
-        auth=True, ok=_STATE, body=_EMPTY, codes=(400, 409, 415, 503))},
+        auth=True, ok=_STATE, body=_EMPTY, codes=(400, 409, 415, 503, 507))},
     "/api/v1/survey/stop": {"post": operation(
         "Stop the survey recording", tag="survey", op_id="stopSurvey", auth=True, ok=_STATE, body=_EMPTY,
         codes=(400, 409, 415, 503))},
@@ -165,3 +176,13 @@ OPENAPI_PATHS: dict = {
         "Drop the survey result", tag="survey", op_id="discardSurvey", auth=True, ok=_STATE, body=_EMPTY,
         codes=(400, 409, 415, 503))},
 }
+
+
+def _status_code(path: str, code: str) -> None:
+    """Start answers 201 (created) and solve 202 (accepted, runs on): not operation()'s 200."""
+    responses = OPENAPI_PATHS[path]["post"]["responses"]
+    responses[code] = responses.pop("200")
+
+
+_status_code("/api/v1/survey/start", "201")
+_status_code("/api/v1/survey/solve", "202")

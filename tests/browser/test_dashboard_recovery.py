@@ -108,7 +108,7 @@ def test_360_px_no_sideways_scroll_and_no_viser(tmp_path):
     srv = _serve(tmp_path, free_port(), {"VISER_PORT": viser_port})
     try:
         pages = ["/", "/static/imu_wizard.html", "/static/camera_wizard.html", "/static/calibration.html",
-                 "/static/recordings.html"]
+                 "/static/recordings.html", "/static/survey.html"]
         with browser_page(tmp_path, viewport=(360, 800)) as (page, seen):
             for path in pages:
                 page.goto(srv.url + path)
