@@ -7,7 +7,8 @@ States of a ``SurveySession`` (``state``):
 - ``recording``: a survey recording runs (through ``Runtime.start_recording``, the path of
   ``POST /recordings``), and ``SurveyGuidance`` counts each tag's views from the live frames;
 - ``recorded``: the recording is finished and can be solved (also after a discard);
-- ``solving``: ``app.commands.survey.read_frames`` and ``fusion.survey.survey`` run on a thread;
+- ``solving``: ``app.commands.survey.read_frames`` and ``fusion.survey.survey`` run in a child process
+  (watched by a thread) with progress;
 - ``solved``: a result waits for accept or discard;
 - ``failed``: the last solve failed (its error is kept); the recording can be solved again.
 
@@ -20,7 +21,9 @@ tilt the adjustment barely constrains; ``MIN_SPREAD_DEG`` is the guidance's own 
 from __future__ import annotations
 
 import logging
-import math
+import multiprocessing
+import os
+import queue
 import threading
 import time
 from datetime import UTC, datetime
@@ -251,6 +254,7 @@ class SurveySession:
         self._anchors: list[int] = []
         self._started_solve: float | None = None
         self.map_at_start: TagMap | None = None
+        self._proc = None  # the solve's child process while it runs
 
     # -- recording ------------------------------------------------------------------------------
     def start(self) -> dict:
@@ -343,7 +347,9 @@ class SurveySession:
             self._progress, self._stage, self._error = 0.0, "detect tags", None
             self._anchors = list(anchors)
             self._started_solve = time.monotonic()
-            self._thread = threading.Thread(target=self._solve, args=(rec, list(anchors)), daemon=True,
+            prior = rec.tagmap
+            rec.close()
+            self._thread = threading.Thread(target=self._solve, args=(prior, list(anchors)), daemon=True,
                                             name="survey-solve")
             self._thread.start()
             return self.status()
@@ -357,28 +363,43 @@ class SurveySession:
             self._stage = stage
             self._progress = max(self._progress, lo + (hi - lo) * frac)
 
-    def _solve(self, rec, anchors: list[int]) -> None:
-        from app.commands.survey import read_frames
-        from fusion.survey import SurveyError, survey
-
+    def _solve(self, prior: TagMap, anchors: list[int]) -> None:
+        """Watch the solve's child process: its progress messages, then its result or error."""
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
+        q = ctx.Queue()
+        proc = ctx.Process(target=_solve_child, args=(str(self.path), anchors, self.options, q), daemon=True,
+                           name="seapose-survey")
         try:
-            try:
-                frames, _ = read_frames(rec, max_frames=self.options.max_frames, progress=self._tick)
-            finally:
-                rec.close()
-            result = survey(frames, rec.tagmap, rec.calibration.camera, anchors=anchors,
-                            options=self.options, progress=self._tick)
-            view = result_view(result, rec.tagmap)
-        except SurveyError as exc:
-            self._fail(str(exc))
+            proc.start()
+        except OSError as exc:
+            self._fail(f"cannot start the solve process: {exc}")
             return
-        except Exception as exc:  # noqa: BLE001 - a failed solve is a state the page shows, not a crash
-            log.exception("survey solve failed")
-            self._fail(f"{type(exc).__name__}: {exc}")
-            return
-        self._show_3d(review_items(result, rec.tagmap))
         with self._lock:
-            self._result = (result, rec.tagmap)
+            self._proc = proc
+        result = error = None
+        while result is None and error is None:
+            try:
+                msg = q.get(timeout=1.0)
+            except queue.Empty:
+                if not proc.is_alive():  # it died without a word (killed, out of memory)
+                    error = f"the solve process exited with code {proc.exitcode}"
+                continue
+            if msg[0] == "progress":
+                self._tick(*msg[1:])
+            elif msg[0] == "result":
+                result = msg[1]
+            else:
+                error = msg[1]
+        proc.join(5.0)
+        with self._lock:
+            self._proc = None
+        if error is not None:
+            self._fail(error)
+            return
+        view = result_view(result, prior)
+        self._show_3d(review_items(result, prior))
+        with self._lock:
+            self._result = (result, prior)
             self._view = view
             self._progress, self._stage = 1.0, "done"
             self.state = "solved"
@@ -448,11 +469,51 @@ class SurveySession:
         return body
 
     def close(self, timeout: float = 5.0) -> None:
-        """Server shutdown: a survey recording is stopped; a solve thread is a daemon."""
+        """Server shutdown: a survey recording is stopped, a running solve killed."""
         with self._lock:
             if self.state == "recording":
                 self.runtime.stop_recording()
                 self._end_recording_locked()
+            proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.kill()
         t = self._thread
-        if t is not None and t.is_alive() and math.isfinite(timeout):
+        if t is not None and t.is_alive():
             t.join(timeout)
+
+
+def _solve_child(path: str, anchors: list[int], options: SurveyOptions, q) -> None:
+    """In the solve's child process: read and detect the recording, adjust, send the result.
+
+    A process, not a thread of the server: the solve is pure Python and numpy for tens of seconds,
+    and on the server's threads it took the GIL from the pipeline (frames fell from 10.7 to 7 a
+    second on the survey scenario) and changed the BLAS thread count under the filter's own
+    linear algebra (``threadpool_limits`` is process-wide); a crash here cannot take the server down.
+    """
+    try:
+        os.nice(10)  # below the server and the recorder: a solve never costs a live frame
+    except OSError:
+        pass
+    from app.commands.survey import read_frames
+    from drivers.recording.reader import Recording
+    from fusion.survey import SurveyError, survey
+
+    def progress(stage: str, done: int, total: int) -> None:
+        q.put(("progress", stage, int(done), int(total)))
+
+    try:
+        rec = Recording(path)
+        try:
+            frames, _ = read_frames(rec, max_frames=options.max_frames, progress=progress)
+        finally:
+            rec.close()
+        result = survey(frames, rec.tagmap, rec.calibration.camera, anchors=anchors, options=options,
+                        progress=progress)
+    except SurveyError as exc:
+        q.put(("error", str(exc)))
+        return
+    except Exception as exc:  # noqa: BLE001 - reported to the page as the solve's error
+        log.exception("survey solve failed")
+        q.put(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    q.put(("result", result))

@@ -43,6 +43,9 @@ def setup(tmp_path_factory):
     store.save(rt.tagmap)  # the hand-measured map on disk, as a live server has it
     app.extensions["seapose.tagmap_store"] = store
     yield app.test_client(), rt, store, data, viz
+    session = app.extensions.get("seapose.survey")
+    if session is not None:
+        session.close()
     rt.stop()
 
 

@@ -72,4 +72,7 @@ def test_start_stop_solve_accept(tmp_path):
             assert errors == []
             assert external(seen) == []
     finally:
+        session = srv.app.extensions.get("seapose.survey")
+        if session is not None:
+            session.close()
         srv.close()
