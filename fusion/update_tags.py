@@ -246,11 +246,11 @@ def tag_corner_update(
     Rm = np.zeros((8 * n_tags, 8 * n_tags))
     for i in range(n_tags):
         Rm[8 * i:8 * i + 8, 8 * i:8 * i + 8] = Rb[i]
-    Rm_inv = _block_diag_inverse(Rb)
     n_corners = 4 * n_tags
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
+        Rm_inv = _block_diag_inverse(Rb)
         res = ekf_update(np.zeros(DIM), P, H0, r0, Rm, R_inv=Rm_inv)
     except np.linalg.LinAlgError:
         return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms, tag_nis=nis_b)
