@@ -491,7 +491,7 @@ def _solve_child(path: str, anchors: list[int], options: SurveyOptions, q) -> No
     linear algebra (``threadpool_limits`` is process-wide); a crash here cannot take the server down.
     """
     try:
-        os.nice(10)  # below the server and the recorder: a solve never costs a live frame
+        os.nice(10)  # below the server and the recorder: on a busy host the pipeline goes first
     except OSError:
         pass
     from app.commands.survey import read_frames
