@@ -23,3 +23,20 @@ def tag_geometry(tagmap: TagMap) -> dict[int, tuple[np.ndarray, np.ndarray]]:
             table[t.id] = (corners, normals)
         object.__setattr__(tagmap, "_tag_geometry", table)  # a cache, not a field
     return table
+
+
+def tag_map_sigmas(tagmap: TagMap) -> dict[int, np.ndarray]:
+    """id -> the tag's pose 1-sigma (6,): position (m) and orientation (rad) along / about the
+    world axes, for the tags of a surveyed map that carry them (empty for a map without); read-only."""
+    table = tagmap.__dict__.get("_tag_sigmas")
+    if table is None:
+        table = {}
+        for t in tagmap.tags:
+            if t.sigma_position_m is None and t.sigma_orientation_rad is None:
+                continue
+            sig = np.concatenate([np.asarray(t.sigma_position_m or (0.0, 0.0, 0.0), float),
+                                  np.asarray(t.sigma_orientation_rad or (0.0, 0.0, 0.0), float)])
+            sig.flags.writeable = False
+            table[t.id] = sig
+        object.__setattr__(tagmap, "_tag_sigmas", table)  # a cache, not a field
+    return table

@@ -26,11 +26,12 @@ from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose, log_so3, skew
 from fusion.ekf import chi2_gate, ekf_update
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
-from fusion.tag_geometry import tag_geometry
+from fusion.tag_geometry import tag_geometry, tag_map_sigmas
 
 log = logging.getLogger(__name__)
 
 _ZERO3 = np.zeros(3)
+_ZERO6 = np.zeros(6)
 
 
 @dataclass(frozen=True)
@@ -62,12 +63,15 @@ class CornerObservations:
     img_px : numpy.ndarray (N, 2)      measured pixels (OpenCV convention)
     normal_world : numpy.ndarray (N, 3)  the tag's face normal, per corner
     margin : numpy.ndarray (N / 4,)    each tag's decision margin (inf when unknown)
+    map_sigma : numpy.ndarray (N / 4, 6) or None  each tag's pose 1-sigma in the map (position m,
+                                       orientation rad, world axes; zeros when the map has none)
     """
 
     obj_world: np.ndarray
     img_px: np.ndarray
     normal_world: np.ndarray
     margin: np.ndarray | None = None
+    map_sigma: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -77,6 +81,7 @@ class CornerObservations:
 def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservations:
     """Match detections (``.id``, ``.corners_px`` (4, 2) TL,TR,BR,BL) to the tag map; unknown ids dropped."""
     geometry = tag_geometry(tagmap)
+    sigmas = tag_map_sigmas(tagmap)
     obj, img, nrm, ids, margin = [], [], [], [], []
     for d in detections:
         g = geometry.get(int(d.id))
@@ -89,8 +94,11 @@ def corner_observations(detections: Sequence, tagmap: TagMap) -> CornerObservati
         margin.append(float(getattr(d, "decision_margin", np.inf)))
     if not obj:
         return CornerObservations(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0))
+    map_sigma = None
+    if sigmas:
+        map_sigma = np.array([sigmas.get(i, _ZERO6) for i in ids])
     return CornerObservations(np.concatenate(obj), np.concatenate(img), np.concatenate(nrm),
-                              np.array(margin))
+                              np.array(margin), map_sigma)
 
 
 def predict_corners(
@@ -157,6 +165,19 @@ def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray,
     blocks = s2[:, None, None] * j[:, :, None] * j[:, None, :]
     k8 = np.arange(8)
     blocks[:, k8, k8] += np.repeat(sig.reshape(n_t, 4) ** 2, 2, axis=1)
+    if obs.map_sigma is not None and np.any(obs.map_sigma):
+        # The map's own error (a surveyed map's sigmas): moving the tag by dX moves its corners as
+        # moving the camera by -dX would, d(uv)/dX = -H_p; turning it by dtheta about its centre
+        # moves corner c by -[X_c - X_centre]x dtheta, so d(uv)/dtheta = H_p [X_c - X_centre]x.
+        Sk = np.zeros((n_t, 4, 3, 3))
+        Sk[..., 0, 1], Sk[..., 0, 2], Sk[..., 1, 2] = -dX[..., 2], dX[..., 1], -dX[..., 0]
+        Sk[..., 1, 0], Sk[..., 2, 0], Sk[..., 2, 1] = dX[..., 2], -dX[..., 1], dX[..., 0]
+        J_rot = np.einsum("tcij,tcjk->tcik", Hp, Sk).reshape(n_t, 8, 3)
+        J_pos = Hp.reshape(n_t, 8, 3)
+        s_p = obs.map_sigma[:, None, :3] ** 2
+        s_o = obs.map_sigma[:, None, 3:] ** 2
+        blocks += np.einsum("tik,tjk->tij", J_pos * s_p, J_pos)
+        blocks += np.einsum("tik,tjk->tij", J_rot * s_o, J_rot)
     return blocks
 
 
