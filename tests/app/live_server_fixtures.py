@@ -30,6 +30,19 @@ def make_rig(scenario: str = "tank", seed: int = 0) -> SimRig:
     return SimRig(scenario, seed=seed, realtime=True)
 
 
+def wait_for(pred, timeout: float = 15.0, what: str = "condition"):
+    """Poll ``pred`` until it returns something truthy, or fail after ``timeout`` s (a deadline
+    for a loaded machine, not a timing bound)."""
+    t_end = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < t_end:
+        last = pred()
+        if last:
+            return last
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
+
+
 @dataclass
 class LiveServer:
     url: str
@@ -51,14 +64,7 @@ class LiveServer:
         return requests.request(method, self.url + path, headers=headers, **kw)
 
     def wait_for(self, pred, timeout: float = 15.0, what: str = "condition"):
-        t_end = time.monotonic() + timeout
-        last = None
-        while time.monotonic() < t_end:
-            last = pred()
-            if last:
-                return last
-            time.sleep(0.1)
-        raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
+        return wait_for(pred, timeout, what)
 
     def close(self) -> None:
         stop_wsgi_server(self.server, self.thread)

@@ -4,12 +4,12 @@ solve again, accept into tagmap.json with history; the 409s of calls out of turn
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from live_server_fixtures import wait_for  # noqa: E402
 
 TOKEN = "survey-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -47,18 +47,6 @@ def setup(tmp_path_factory):
     if session is not None:
         session.close()
     rt.stop()
-
-
-def wait_for(pred, timeout_s: float, what: str):
-    """Poll ``pred`` until it returns something truthy; a generous deadline (a loaded machine is slow)."""
-    t_end = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < t_end:
-        last = pred()
-        if last:
-            return last
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
 
 
 def poses(doc: dict) -> dict:
