@@ -480,6 +480,8 @@ class PoseFilter:
         if res.accepted:
             e.frame = (obs, tag_pose)
             self._repropagate(k)
+            if np.trace(e.P[P_SL, P_SL]) <= self.options.tracking_sigma_m ** 2:
+                self._converged = True  # from here on, a loose fix is "coasting", not "initializing"
             self._consecutive_fail = 0
             self._first_fail_t = None
             self._last_accept_t = max(self._last_accept_t or t, t)
@@ -697,7 +699,6 @@ class PoseFilter:
             return "lost"
         if self.options.tag_updates and self._is_tracking(e.t_ns):
             if P[0, 0] + P[1, 1] + P[2, 2] <= self.options.tracking_sigma_m ** 2:
-                self._converged = True
                 return "tracking"
             if not self._converged:
                 return "initializing"
