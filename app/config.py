@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from calibration_store.schema import FLIPS
 from calibration_store.store import CALIBRATION_FILE, TAGMAP_FILE, default_config_dir
 from core.tag_families import FAMILY_NAMES
 
@@ -143,7 +144,7 @@ class CameraConfig:
     height: int = setting(480, "image height in pixels", lo=16, hi=3040)
     fps: float = setting(30.0, "frame rate in frames/s", lo=0.5, hi=120.0)
     flip: str = setting("none", "image flip of the mount (the thesis's housing is upside down: both)",
-                        choices=("none", "vertical", "horizontal", "both"))
+                        choices=FLIPS)
     exposure: float | None = setting(None, "fixed exposure time in seconds (e.g. 0.004), or auto "
                                      "(the camera's automatic exposure)", lo=1e-6, hi=10.0, none="auto")
 

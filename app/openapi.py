@@ -7,7 +7,7 @@ from __future__ import annotations
 import logging
 import re
 
-from core.tag_families import FAMILIES
+from calibration_store.json_schema import json_schemas
 
 log = logging.getLogger(__name__)
 
@@ -53,22 +53,27 @@ POSE = {"type": ["object", "null"], "properties": {
                  "description": "m, world frame"},
     "orientation_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
     "rpy_deg": {"type": "array", "items": {"type": "number"}}}, "additionalProperties": True}
-DOC_BODY = {"required": True, "content": {
-    "application/json": {"schema": {"oneOf": [_ANY_OBJ, {"type": "array"}]}},
-    "multipart/form-data": {"schema": {"type": "object", "properties": {
-        "file": {"type": "string", "format": "binary"}}}}}}
-# Ids of any family (the table's largest range); the server checks the map's own range.
-_ID_SCHEMA = {"type": "integer", "minimum": 0, "maximum": max(f.max_id for f in FAMILIES.values()),
-              "description": "id of the tag map's family: " + ", ".join(
-                  f"{f.name} {f.id_range}" for f in FAMILIES.values())}
-_TAG_BODY = {"required": True, "content": {"application/json": {"schema": {
-    "type": "object", "properties": {
-        "id": _ID_SCHEMA,
-        "size": {"type": "number", "exclusiveMinimum": 0, "description": "black-square edge, m"},
-        "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-        "orientation_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}},
-    "additionalProperties": False}}}}
-_TAG_ID = path_param("tag_id", _ID_SCHEMA, "tag id, in the range of the map's family")
+SCHEMAS = "#/components/schemas/"
+
+
+def schema_ref(name: str) -> dict:
+    """A ``$ref`` to one of ``calibration_store.json_schema``'s documents, published as a component."""
+    return {"$ref": SCHEMAS + name}
+
+
+def document_body(*names: str) -> dict:
+    """A request body that is one of the named documents, as JSON or as an uploaded file."""
+    one = schema_ref(names[0]) if len(names) == 1 else {"oneOf": [schema_ref(n) for n in names]}
+    return {"required": True, "content": {
+        "application/json": {"schema": one},
+        "multipart/form-data": {"schema": {"type": "object", "properties": {
+            "file": {"type": "string", "format": "binary"}}}}}}
+
+
+def json_body(name: str) -> dict:
+    return {"required": True, "content": {"application/json": {"schema": schema_ref(name)}}}
+
+
 ENTRY_ID = path_param("entry_id", {"type": "string"}, "history entry id (from the history list)")
 MAX_S = query_param("max_s", {"type": "number", "minimum": 0, "maximum": 86400},
             "end the stream after this many seconds (0: never)")
@@ -76,8 +81,6 @@ OVERLAY = query_param("overlay", {"type": "boolean"},
                       "draw tag outlines, centres, ids and the pose (default true)")
 QUALITY = query_param("quality", {"type": "integer", "minimum": 10, "maximum": 100},
                       "JPEG quality (default 80)")
-
-
 
 
 _CONVERTER = re.compile(r"<(?:[a-z_]+:)?([a-zA-Z_][a-zA-Z0-9_]*)>")
@@ -135,6 +138,7 @@ def build_document(app) -> dict:
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
             "schemas": {"Error": {"type": "object", "required": ["error"],
-                                  "properties": {"error": {"type": "string"}}}},
+                                  "properties": {"error": {"type": "string"}}},
+                        **json_schemas()},
         },
     }

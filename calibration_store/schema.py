@@ -1,9 +1,10 @@
-"""The calibration.json and tagmap.json data model (DESIGN.md "Files"), with validation.
+"""The calibration.json and tagmap.json data model (DESIGN.md "Files"): the one source of their shape.
 
 ``Calibration.from_dict`` / ``TagMap.from_dict`` refuse bad input with a
 ``SchemaError`` that names the field (``camera.K[0][0]: must be > 0``); ``to_dict``
 gives back exactly the documented JSON. Loading also accepts Adafruit's legacy
-BNO055 file, a bare list of 22 ints.
+BNO055 file, a bare list of 22 ints. ``calibration_store.json_schema`` writes the
+same shapes as JSON Schema (the API's OpenAPI components) from the constants here.
 """
 
 from __future__ import annotations
@@ -23,6 +24,14 @@ TAGMAP_SCHEMA = "seapose.tagmap/1"
 FLIPS = ("none", "vertical", "horizontal", "both")
 DIST_MODELS = ("plumb_bob",)
 N_OFFSETS = 22  # BNO055 registers 0x55..0x6A (datasheet 4.3.x, ACC_OFFSET_X_LSB..MAG_RADIUS_MSB)
+LEVEL_KEYS = ("sys", "gyro", "accel", "mag")
+LEVEL_MAX = 3  # calibration levels are 0..3 (datasheet 4.3.54 CALIB_STAT)
+AXIS_CONFIG_MAX, AXIS_SIGN_MAX = 0x3F, 0x07  # AXIS_MAP_CONFIG / AXIS_MAP_SIGN (datasheet 3.4)
+DEFAULT_AXIS_CONFIG, DEFAULT_AXIS_SIGN = 0x24, 0x00  # datasheet 3.4 default P1
+DIST_LENGTHS = (4, 5, 8)  # OpenCV's plumb_bob coefficient counts
+MAX_TIME_OFFSET_S = 1.0  # |extrinsics.time_offset_s|
+QUAT_NORM_BOUNDS = (0.9, 1.1)  # a stored quaternion further from unit length is refused, not normalised
+TAG_EDIT_FIELDS = ("id", "size", "position", "orientation_wxyz")  # what the API's tag add/edit takes
 
 # The thesis's calibrated HQ camera at 640x480 (eq. 4.1) with a realistic wide-angle
 # barrel distortion (its distortion coefficients were not published).
@@ -64,7 +73,7 @@ def _vector(v, n: int, where: str) -> list[float]:
 def _quat(v, where: str) -> np.ndarray:
     q = np.array(_vector(v, 4, where))
     n = math.hypot(*q.tolist())  # no overflow warning on absurd input: it is refused below
-    if not 0.9 < n < 1.1:
+    if not QUAT_NORM_BOUNDS[0] < n < QUAT_NORM_BOUNDS[1]:
         raise SchemaError(where, f"must be a unit quaternion [w, x, y, z], norm is {n:.4g}")
     return quat_normalize(q)
 
@@ -125,7 +134,7 @@ class CameraCalibration:
         if not np.allclose(Km[2], [0, 0, 1]) or Km[1, 0] != 0:
             raise SchemaError(f"{where}.K[2]", "last row must be [0, 0, 1] and K[1][0] must be 0")
         dist = d.get("dist", [0.0] * 5)
-        if not isinstance(dist, list | tuple) or len(dist) not in (4, 5, 8):
+        if not isinstance(dist, list | tuple) or len(dist) not in DIST_LENGTHS:
             raise SchemaError(f"{where}.dist", f"must be 4, 5 or 8 coefficients, got {dist!r}")
         distv = np.array(_vector(dist, len(dist), f"{where}.dist"))
         model = d.get("model", "plumb_bob")
@@ -165,15 +174,15 @@ class ImuCalibration:
     """BNO055 offsets (0x55..0x6A), axis remap (0x41, 0x42) and the levels when saved."""
 
     bno055_offsets: bytes | None = None
-    axis_config: int = 0x24  # datasheet 3.4 default P1
-    axis_sign: int = 0x00
-    levels: dict = field(default_factory=lambda: {"sys": 0, "gyro": 0, "accel": 0, "mag": 0})
+    axis_config: int = DEFAULT_AXIS_CONFIG
+    axis_sign: int = DEFAULT_AXIS_SIGN
+    levels: dict = field(default_factory=lambda: dict.fromkeys(LEVEL_KEYS, 0))
 
     def to_dict(self) -> dict:
         return {
             "bno055_offsets": None if self.bno055_offsets is None else list(self.bno055_offsets),
             "axis_map": {"config": int(self.axis_config), "sign": int(self.axis_sign)},
-            "levels": {k: int(self.levels.get(k, 0)) for k in ("sys", "gyro", "accel", "mag")},
+            "levels": {k: int(self.levels.get(k, 0)) for k in LEVEL_KEYS},
         }
 
     @staticmethod
@@ -183,10 +192,10 @@ class ImuCalibration:
         offs = d.get("bno055_offsets")
         if offs is not None:
             offs = parse_offsets(offs, f"{where}.bno055_offsets")
-        am = d.get("axis_map", {"config": 0x24, "sign": 0})
+        am = d.get("axis_map", {"config": DEFAULT_AXIS_CONFIG, "sign": DEFAULT_AXIS_SIGN})
         if not isinstance(am, dict):
             raise SchemaError(f"{where}.axis_map", "must be an object {config, sign}")
-        cfg, sign = am.get("config", 0x24), am.get("sign", 0)
+        cfg, sign = am.get("config", DEFAULT_AXIS_CONFIG), am.get("sign", DEFAULT_AXIS_SIGN)
         problem = axis_map_problem(cfg, sign)
         if problem is not None:
             raise SchemaError(f"{where}.axis_map.{problem[0]}", problem[1])
@@ -194,10 +203,10 @@ class ImuCalibration:
         if not isinstance(lv, dict):
             raise SchemaError(f"{where}.levels", "must be an object {sys, gyro, accel, mag}")
         levels = {}
-        for k in ("sys", "gyro", "accel", "mag"):
+        for k in LEVEL_KEYS:
             v = lv.get(k, 0)
-            if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 3:
-                raise SchemaError(f"{where}.levels.{k}", f"must be an int 0..3, got {v!r}")
+            if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= LEVEL_MAX:
+                raise SchemaError(f"{where}.levels.{k}", f"must be an int 0..{LEVEL_MAX}, got {v!r}")
             levels[k] = v
         return ImuCalibration(offs, cfg, sign, levels)
 
@@ -206,10 +215,10 @@ def axis_map_problem(config, sign) -> tuple[str, str] | None:
     """(field, why) when ``config``/``sign`` are not a BNO055 AXIS_MAP_CONFIG/SIGN pair the chip takes
     (datasheet 3.4: X, Y and Z each placed on a distinct axis), else None. The one rule the
     calibration file, the driver and the emulator all apply."""
-    if not isinstance(config, int) or isinstance(config, bool) or not 0 <= config <= 0x3F:
-        return "config", f"must be an int 0..63, got {config!r}"
-    if not isinstance(sign, int) or isinstance(sign, bool) or not 0 <= sign <= 0x07:
-        return "sign", f"must be an int 0..7, got {sign!r}"
+    if not isinstance(config, int) or isinstance(config, bool) or not 0 <= config <= AXIS_CONFIG_MAX:
+        return "config", f"must be an int 0..{AXIS_CONFIG_MAX}, got {config!r}"
+    if not isinstance(sign, int) or isinstance(sign, bool) or not 0 <= sign <= AXIS_SIGN_MAX:
+        return "sign", f"must be an int 0..{AXIS_SIGN_MAX}, got {sign!r}"
     if sorted((config >> s) & 0x3 for s in (0, 2, 4)) != [0, 1, 2]:
         return "config", f"0x{config:02X} does not map X, Y, Z to distinct axes"
     return None
@@ -242,8 +251,9 @@ class Extrinsics:
             raise SchemaError(where, "must be an object")
         T = _pose(d["T_imu_cam"], f"{where}.T_imu_cam") if "T_imu_cam" in d else DEFAULT_T_IMU_CAM
         off = _num(d, "time_offset_s", where) if "time_offset_s" in d else 0.0
-        if abs(off) > 1.0:
-            raise SchemaError(f"{where}.time_offset_s", f"must be within +-1 s, got {off}")
+        if abs(off) > MAX_TIME_OFFSET_S:
+            raise SchemaError(f"{where}.time_offset_s",
+                              f"must be within +-{MAX_TIME_OFFSET_S:g} s, got {off}")
         return Extrinsics(T, off)
 
 
@@ -322,6 +332,20 @@ class Tag:
         """(4, 3) TL, TR, BR, BL corners in world."""
         return self.T_world_tag.apply(self.corners_local())
 
+    @staticmethod
+    def from_dict(t, where: str = "tag", family: TagFamily | None = None) -> Tag:
+        """One entry of a tag map's ``tags``; the id must be one of ``family``'s (default tag36h11)."""
+        if not isinstance(t, dict):
+            raise SchemaError(where, "must be an object")
+        try:
+            tid = (family or get_family(DEFAULT_FAMILY)).check_id(t.get("id"))
+        except TagFamilyError as exc:
+            raise SchemaError(f"{where}.id", str(exc)) from None
+        size = _num(t, "size", where, positive=True)
+        sig_p = _sigma(t, "sigma_position_m", where)
+        sig_r = _sigma(t, "sigma_orientation_rad", where)
+        return Tag(tid, size, _pose(t, where), sig_p, sig_r)
+
     def to_dict(self) -> dict:
         d = {"id": self.id, "size": self.size}
         d.update(self.T_world_tag.to_dict())
@@ -380,18 +404,30 @@ class TagMap:
         tags, seen = [], set()
         for i, t in enumerate(tags_in):
             where = f"tags[{i}]"
-            if not isinstance(t, dict):
-                raise SchemaError(where, "must be an object")
-            tid = t.get("id")
-            try:
-                family.check_id(tid)
-            except TagFamilyError as exc:
-                raise SchemaError(f"{where}.id", str(exc)) from None
-            if tid in seen:
-                raise SchemaError(f"{where}.id", f"duplicate id {tid}")
-            seen.add(tid)
-            size = _num(t, "size", where, positive=True)
-            sig_p = _sigma(t, "sigma_position_m", where)
-            sig_r = _sigma(t, "sigma_orientation_rad", where)
-            tags.append(Tag(tid, size, _pose(t, where), sig_p, sig_r))
+            if isinstance(t, dict) and type(t.get("id")) is int and t["id"] in seen:
+                raise SchemaError(f"{where}.id", f"duplicate id {t['id']}")
+            tags.append(Tag.from_dict(t, where, family))
+            seen.add(tags[-1].id)
         return TagMap(fam, tuple(tags))
+
+    def check_id(self, tag_id: object, where: str = "id") -> int:
+        """``tag_id`` if it is an id of this map's family, else a SchemaError naming the family's range."""
+        try:
+            return self.tag_family.check_id(tag_id)
+        except TagFamilyError as exc:
+            raise SchemaError(where, str(exc)) from None
+
+    def edited_tag(self, body: dict, tag_id: int) -> Tag:
+        """The tag ``tag_id`` after the API's add/edit ``body`` (``TAG_EDIT_FIELDS``, each optional
+        when the map already has the tag: the rest is kept; a new pose drops survey sigmas)."""
+        base = self.by_id().get(self.check_id(tag_id))
+        extra = set(body) - set(TAG_EDIT_FIELDS)
+        if extra:
+            raise SchemaError(sorted(extra)[0], f"unknown field; allowed: {sorted(TAG_EDIT_FIELDS)}")
+        if "id" in body and body["id"] != tag_id:
+            raise SchemaError("id", f"must match the tag id in the URL ({tag_id})")
+        merged = {} if base is None else {"size": base.size, **base.T_world_tag.to_dict()}
+        merged.update({k: body[k] for k in TAG_EDIT_FIELDS[1:] if k in body})
+        size = _num(merged, "size", "", positive=True)
+        return Tag(tag_id, size, _pose(merged, "tag"))
+

@@ -25,13 +25,13 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from calibration_store.schema import FLIPS  # the one list: calibration.json's camera.flip
 from core.samples import Frame
 from drivers.errors import DeviceNotFound, TransportError
 from drivers.sources import RateMeter
 
 log = logging.getLogger(__name__)
 
-FLIPS = ("none", "vertical", "horizontal", "both")
 _CV_FLIP = {"vertical": 0, "horizontal": 1, "both": -1}  # cv2.flip codes
 
 ENABLE_HINT = (

@@ -1,8 +1,9 @@
-"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, and the
-Flask tutorial's ``app`` and ``client``."""
+"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, the
+Flask tutorial's ``app`` and ``client``, and documents mutated field by field against their schema."""
 
 from __future__ import annotations
 
+import copy
 import os
 import socket
 from pathlib import Path
@@ -93,3 +94,69 @@ def sim_rig():
     yield make
     for r in rigs:
         r.close()
+
+
+# Values put in place of every field of a document in turn: wrong types, range edges, odd shapes.
+REPLACEMENTS = (None, True, "x", -1, 0, 1, 3, 4, 7, 8, 36, 2.5, 640.0, -0.5, 1e9, -1e9, 255, 256,
+                [], {}, [0, 0, 1], [1, 0, 0, 0], [0.5, 0.5, 0.5, 0.5], [2, 0, 0, 0], [1, 2, 3],
+                [1, 2, 3, 4, 5])
+_DELETE = object()
+
+
+def tree(obj, prefix=()):
+    """Every (path, value) under a JSON value, containers included."""
+    yield prefix, obj
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
+    for k, v in items:
+        yield from tree(v, prefix + (k,))
+
+
+def _set(doc, path, value):
+    out = copy.deepcopy(doc)
+    node = out
+    for k in path[:-1]:
+        node = node[k]
+    if value is _DELETE:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return out
+
+
+class SchemaCases:
+    """A document's JSON Schema (``calibration_store.json_schema``) and its variants."""
+
+    tree = staticmethod(tree)
+
+    def validator(self, name: str):
+        import jsonschema_rs
+
+        from calibration_store.json_schema import json_schemas
+
+        root = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+                "components": {"schemas": json_schemas()}, "$ref": f"#/components/schemas/{name}"}
+        return jsonschema_rs.Draft202012Validator(root)
+
+    def variants(self, doc):
+        """(path, replacement, document): ``doc`` with each field replaced by each of REPLACEMENTS,
+        deleted, or given an unknown key."""
+        for path, value in list(tree(doc)):
+            if not path:
+                continue
+            for r in REPLACEMENTS:
+                yield path, r, _set(doc, path, r)
+            if isinstance(path[-1], str):
+                yield path, "(deleted)", _set(doc, path, _DELETE)
+            if isinstance(value, dict):
+                yield path, "(extra key)", _set(doc, path, dict(value, unknown_key=1))
+
+    def refused(self, name: str, doc) -> list[tuple[str, object]]:
+        """(where, document) of every variant of ``doc`` the schema ``name`` refuses."""
+        v = self.validator(name)
+        return [(f"{'.'.join(map(str, p))} = {r!r}", d)
+                for p, r, d in self.variants(doc) if not v.is_valid(d)]
+
+
+@pytest.fixture(scope="session")
+def schema_cases() -> SchemaCases:
+    return SchemaCases()

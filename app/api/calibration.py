@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from dataclasses import replace
 
 from flask import Blueprint, Response, abort, current_app, jsonify
 
 from app.api import get_runtime, json_document, json_object
 from app.auth import require_token
-from app.openapi import _TAG_BODY, _TAG_ID, DOC_BODY, ENTRY_ID, operation
-from calibration_store.schema import Calibration, SchemaError, Tag, TagMap, _pose
-from core.tag_families import FAMILIES, TagFamilyError
+from app.openapi import ENTRY_ID, document_body, json_body, operation, path_param
+from calibration_store.json_schema import tag_id_schema
+from calibration_store.schema import Calibration, SchemaError, TagMap
+from core.tag_families import FAMILIES
 
 log = logging.getLogger(__name__)
 
@@ -145,40 +145,15 @@ def put_tagmap():
     return jsonify(_apply_tagmap(rt, tm))
 
 
-def _tag_from(body: dict, tag_id: int, base: Tag | None) -> Tag:
-    allowed = {"id", "size", "position", "orientation_wxyz"}
-    extra = set(body) - allowed
-    if extra:
-        raise SchemaError(sorted(extra)[0], f"unknown field; allowed: {sorted(allowed)}")
-    if "id" in body and body["id"] != tag_id:
-        raise SchemaError("id", f"must match the tag id in the URL ({tag_id})")
-    size = body.get("size", None if base is None else base.size)
-    if size is None:
-        raise SchemaError("size", "missing")
-    if isinstance(size, bool) or not isinstance(size, int | float) or not math.isfinite(size) or size <= 0:
-        raise SchemaError("size", f"must be a number > 0 (metres), got {size!r}")
-    pose_d = {} if base is None else base.T_world_tag.to_dict()
-    pose_d.update({k: body[k] for k in ("position", "orientation_wxyz") if k in body})
-    return Tag(tag_id, float(size), _pose(pose_d, "tag"))
-
-
-def _check_id(rt, tag_id: object) -> int:
-    """``tag_id`` if it is an id of the map's family, else a 400 naming the family's range."""
-    try:
-        return rt.tagmap.tag_family.check_id(tag_id)
-    except TagFamilyError as exc:
-        raise SchemaError("id", str(exc)) from None
-
-
 @bp.post("/tagmap/tags")
 @require_token
 def add_tag():
     rt = get_runtime()
     body = json_object()
-    tid = _check_id(rt, body.get("id"))
+    tid = rt.tagmap.check_id(body.get("id"))
     if tid in rt.tagmap.by_id():
         abort(409, description=f"tag {tid} is already in the map; PATCH /api/v1/tagmap/tags/{tid} to edit it")
-    tag = _tag_from(body, tid, None)
+    tag = rt.tagmap.edited_tag(body, tid)
     tm = replace(rt.tagmap, tags=tuple(sorted(rt.tagmap.tags + (tag,), key=lambda t: t.id)))
     return jsonify(_apply_tagmap(rt, tm)), 201
 
@@ -187,11 +162,10 @@ def add_tag():
 @require_token
 def edit_tag(tag_id: int):
     rt = get_runtime()
-    _check_id(rt, tag_id)
-    tags = rt.tagmap.by_id()
-    if tag_id not in tags:
+    rt.tagmap.check_id(tag_id)
+    if tag_id not in rt.tagmap.by_id():
         abort(404, description=f"no tag {tag_id} in the map")
-    tag = _tag_from(json_object(), tag_id, tags[tag_id])
+    tag = rt.tagmap.edited_tag(json_object(), tag_id)
     tm = replace(rt.tagmap, tags=tuple(tag if t.id == tag_id else t for t in rt.tagmap.tags))
     return jsonify(_apply_tagmap(rt, tm))
 
@@ -200,7 +174,7 @@ def edit_tag(tag_id: int):
 @require_token
 def delete_tag(tag_id: int):
     rt = get_runtime()
-    _check_id(rt, tag_id)
+    rt.tagmap.check_id(tag_id)
     if tag_id not in rt.tagmap.by_id():
         abort(404, description=f"no tag {tag_id} in the map")
     tm = replace(rt.tagmap, tags=tuple(t for t in rt.tagmap.tags if t.id != tag_id))
@@ -232,14 +206,17 @@ def restore_tagmap(entry_id: str):
     return jsonify(tagmap_view(rt))
 
 
-# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
+# This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's); the
+# documents' shapes are calibration_store.json_schema's components.
+_TAG_ID = path_param("tag_id", tag_id_schema(), "tag id, in the range of the map's family")
 OPENAPI_PATHS: dict = {
     "/api/v1/calibration": {
         "get": operation("calibration.json in force, and whether the file on disk was refused",
                    tag="calibration", op_id="getCalibration", codes=(503,)),
         "put": operation("Upload calibration.json (seapose.calibration/1 or Adafruit's 22 offsets): "
                    "validated, saved atomically with history, put in force",
-                   tag="calibration", op_id="putCalibration", auth=True, body=DOC_BODY,
+                   tag="calibration", op_id="putCalibration", auth=True,
+                   body=document_body("Calibration", "Bno055Offsets"),
                    codes=(400, 409, 413, 415, 503))},
     "/api/v1/calibration/download": {"get": operation(
         "calibration.json in force, as a download", tag="calibration", op_id="downloadCalibration",
@@ -253,13 +230,14 @@ OPENAPI_PATHS: dict = {
     "/api/v1/tagmap": {
         "get": operation("Tag map in force", tag="tagmap", op_id="getTagmap", codes=(503,)),
         "put": operation("Upload tagmap.json (validated, saved with history)", tag="tagmap",
-                         op_id="putTagmap", auth=True, body=DOC_BODY, codes=(400, 409, 413, 415, 503))},
+                         op_id="putTagmap", auth=True, body=document_body("TagMap"),
+                         codes=(400, 409, 413, 415, 503))},
     "/api/v1/tagmap/tags": {"post": operation(
-        "Add a tag", tag="tagmap", op_id="addTag", auth=True, body=_TAG_BODY,
+        "Add a tag", tag="tagmap", op_id="addTag", auth=True, body=json_body("TagEdit"),
         codes=(400, 409, 415, 503))},
     "/api/v1/tagmap/tags/{tag_id}": {
         "patch": operation("Edit a tag's size and/or pose", tag="tagmap", op_id="editTag", auth=True,
-                     params=[_TAG_ID], body=_TAG_BODY, codes=(400, 404, 415, 503)),
+                     params=[_TAG_ID], body=json_body("TagEdit"), codes=(400, 404, 415, 503)),
         "delete": operation("Remove a tag", tag="tagmap", op_id="deleteTag", auth=True, params=[_TAG_ID],
                       codes=(400, 404, 503))},
     "/api/v1/tagmap/history": {"get": operation("Previous tag maps, newest first", tag="tagmap",

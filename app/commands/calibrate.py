@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 
 from calibration_store.ros_yaml import save_ost_yaml
-from calibration_store.schema import CameraCalibration
+from calibration_store.schema import FLIPS, CameraCalibration
 from calibration_store.store import CalibrationStore, StoreError
 from core.board import BoardSpec
 from fusion.camera_board import detect_board, parse_board_size
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     cam.add_argument("--charuco", metavar="DICT", default=None,
                      help="the board is ChArUco with this ArUco dictionary (e.g. DICT_5X5_100)")
     cam.add_argument("--marker", type=float, default=None, help="ChArUco marker edge in m")
-    cam.add_argument("--flip", choices=("none", "vertical", "horizontal", "both"), default="none",
+    cam.add_argument("--flip", choices=FLIPS, default="none",
                      help="the camera flip these images were taken with (stored with the result)")
     cam.add_argument("--out", metavar="FILE", help="write/update this calibration.json (atomic, with history "
                                                     "when the calibration store is available)")

@@ -132,8 +132,9 @@ function offsetsText(b) {
       loadTagmap();
     };
     $("add-tag").onclick = async () => {
-      const ids = tagmapView ? tagmapView.family.ids : [0, 586];
-      const name = tagmapView ? tagmapView.family.family : "tag36h11";
+      // the id range is the server's (core/tag_families.py): none is guessed here before the map loads
+      if (!tagmapView) { say("tm-msg", "The tag map has not loaded yet.", false); return; }
+      const ids = tagmapView.family.ids, name = tagmapView.family.family;
       const id = prompt(`New ${name} tag id (${ids[0]}..${ids[1]}):`);
       if (id === null) return;
       try {

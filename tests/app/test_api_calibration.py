@@ -123,3 +123,23 @@ def test_tagmap_of_another_family_sets_the_id_range_and_the_detector(live):
         assert [t.id for t in live.runtime.tagmap.tags] == [29]  # nothing changed
     finally:
         live.request("PUT", "/api/v1/tagmap", json=before)
+
+
+def test_the_api_refuses_what_the_schema_refuses(live, schema_cases):
+    """Every variant of a good calibration / tag map / tag edit that the published JSON Schema
+    refuses is a 400 from the API, and nothing changes."""
+    cal, tm = live.runtime.calibration.to_dict(), live.runtime.tagmap.to_dict()
+    tag = {"id": 7, "size": 0.1, "position": [0, 0, 1], "orientation_wxyz": [1, 0, 0, 0]}
+    good_map = {"schema": "seapose.tagmap/1", "family": "tag36h11",
+                "tags": [dict(tag, sigma_position_m=[0.01, 0.01, 0.01], sigma_orientation_rad=None)]}
+    cases = [("PUT", "/api/v1/calibration", "Calibration", cal),
+             ("PUT", "/api/v1/tagmap", "TagMap", good_map),
+             ("POST", "/api/v1/tagmap/tags", "TagEdit", tag)]
+    for method, url, name, good in cases:
+        refused = schema_cases.refused(name, good)
+        assert len(refused) > 20
+        for where, doc in refused:
+            r = live.request(method, url, json=doc)
+            assert r.status_code == 400, f"{method} {url} with {where}: {r.status_code} {r.text}"
+            assert r.json()["error"]
+    assert live.runtime.calibration.to_dict() == cal and live.runtime.tagmap.to_dict() == tm

@@ -6,6 +6,7 @@ import pytest
 from live_server_fixtures import start_live_server
 
 from app.openapi import flask_rule_to_path
+from calibration_store.json_schema import json_schemas
 
 STATE_CHANGING = {"post", "put", "patch", "delete"}
 
@@ -38,6 +39,31 @@ def test_document_is_openapi3(doc):
     assert doc["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
     ids = [op["operationId"] for item in doc["paths"].values() for op in item.values()]
     assert len(ids) == len(set(ids))
+
+
+def test_document_shapes_are_the_schema_modules(doc):
+    """The components are calibration_store.json_schema's, the bodies point at them, every $ref resolves."""
+    comps = doc["components"]["schemas"]
+    assert {k: v for k, v in comps.items() if k != "Error"} == json_schemas()
+    body = doc["paths"]["/api/v1/tagmap/tags"]["post"]["requestBody"]["content"]["application/json"]
+    assert body["schema"] == {"$ref": "#/components/schemas/TagEdit"}
+    put = doc["paths"]["/api/v1/calibration"]["put"]["requestBody"]["content"]["application/json"]
+    assert {"$ref": "#/components/schemas/Calibration"} in put["schema"]["oneOf"]
+
+    def refs(node):
+        if isinstance(node, dict):
+            if "$ref" in node:
+                yield node["$ref"]
+            for v in node.values():
+                yield from refs(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from refs(v)
+
+    found = set(refs(doc))
+    assert found >= {"#/components/schemas/TagMap", "#/components/schemas/Pose"}
+    for ref in found:
+        assert ref.startswith("#/components/schemas/") and ref.rsplit("/", 1)[1] in comps, ref
 
 
 def test_every_route_is_documented_and_every_documented_route_exists(live, doc):
