@@ -11,7 +11,8 @@ import pytest
 from calibration_store.schema import Tag, TagMap
 from core.geometry import Pose, exp_so3
 from drivers.sim.scenarios import SURVEY_REFERENCE_ID, get_scenario, survey_measured_tagmap
-from fusion.survey import SurveyError, SurveyFrame, SurveyOptions, _project, pose_errors, survey
+from fusion.survey import SurveyError, SurveyFrame, SurveyOptions, pose_errors, survey
+from fusion.survey_problem import _project
 
 
 @lru_cache(maxsize=8)

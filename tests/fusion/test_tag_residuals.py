@@ -8,7 +8,7 @@ import pytest
 from calibration_store.schema import CameraCalibration, Tag, TagMap
 from core.geometry import Pose, rpy_to_rotmat
 from fusion.detect import Detection
-from fusion.survey import _project
+from fusion.survey_problem import _project
 from fusion.tag_residuals import TagResidualMonitor, TagResidualOptions, moved_tag_warning
 
 CAM = CameraCalibration()
