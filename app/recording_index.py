@@ -100,7 +100,7 @@ class RecordingIndex:
         with self._lock:
             doc = {"schema": _SCHEMA, "entries": dict(self._entries)}
         try:
-            from calibration_store.store import atomic_write_bytes
+            from core.files import atomic_write_bytes
 
             atomic_write_bytes(self.index_path, json.dumps(doc, separators=(",", ":")).encode())
         except OSError as exc:  # a listing still works from memory

@@ -58,7 +58,7 @@ def run(args) -> int:
         print(f"seapose simulate: {exc}", file=sys.stderr)
         return 2
     if args.true_tagmap is not None:
-        from calibration_store.store import atomic_write_bytes
+        from core.files import atomic_write_bytes
 
         doc = json.dumps(rig.scenario.tagmap.to_dict(), indent=1) + "\n"
         try:

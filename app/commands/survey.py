@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from calibration_store.store import atomic_write_bytes
+    from core.files import atomic_write_bytes
     from drivers.recording.format import RecordingError
     from drivers.recording.reader import Recording
     from fusion.survey import SurveyError, SurveyOptions, check_anchors, survey
@@ -220,7 +220,7 @@ class _Bar:
 
 def write_report(directory: Path, result, prior) -> None:
     """survey_report.json, survey_report.txt, survey_map.png and survey_residuals.png in ``directory``."""
-    from calibration_store.store import atomic_write_bytes
+    from core.files import atomic_write_bytes
 
     directory.mkdir(parents=True, exist_ok=True)
     rep = result.report

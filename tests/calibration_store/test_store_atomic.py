@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import pytest
 
-from calibration_store import store as store_mod
+from calibration_store import document_store as store_mod
 from calibration_store.schema import Calibration, CameraCalibration
 from calibration_store.store import CalibrationStore
 

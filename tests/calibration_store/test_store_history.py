@@ -11,7 +11,7 @@ from datetime import datetime
 import numpy as np
 import pytest
 
-from calibration_store import store as store_mod
+from calibration_store import document_store as store_mod
 from calibration_store.schema import Calibration, CameraCalibration, ImuCalibration, TagMap
 from calibration_store.store import CalibrationStore, StoreError, TagMapStore, UnknownEntryError
 
