@@ -1,5 +1,5 @@
-"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, the
-Flask tutorial's ``app`` and ``client``, and documents mutated field by field against their schema."""
+"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, and
+documents mutated field by field against their schema (the web app's are in tests/app/conftest.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
-TEST_TOKEN = "test-token-0123456789abcdef"
 
 
 @pytest.fixture(autouse=True)
@@ -49,21 +48,6 @@ def shared_files(shared_data):
         return files
 
     return get
-
-
-@pytest.fixture
-def app(tmp_path):
-    """A fresh web app with no source (data endpoints answer 503), token auth on (``TEST_TOKEN``)."""
-    from app.server import create_app
-
-    return create_app(overrides={"TESTING": True, "AUTH": True, "API_TOKEN": TEST_TOKEN,
-                                 "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
-                                 "RECORDINGS_DIR": str(tmp_path / "recordings")})
-
-
-@pytest.fixture
-def client(app):
-    return app.test_client()
 
 
 def free_port() -> int:
@@ -150,11 +134,17 @@ class SchemaCases:
             if isinstance(value, dict):
                 yield path, "(extra key)", _set(doc, path, dict(value, unknown_key=1))
 
-    def refused(self, name: str, doc) -> list[tuple[str, object]]:
-        """(where, document) of every variant of ``doc`` the schema ``name`` refuses."""
+    def refused(self, name: str, doc, *, per_field: bool = False) -> list[tuple[str, object]]:
+        """(where, document) of every variant of ``doc`` the schema ``name`` refuses (``per_field``:
+        the first of each field's, plus each extra key)."""
         v = self.validator(name)
-        return [(f"{'.'.join(map(str, p))} = {r!r}", d)
-                for p, r, d in self.variants(doc) if not v.is_valid(d)]
+        out, fields = [], set()
+        for p, r, d in self.variants(doc):
+            if v.is_valid(d) or (per_field and (p, r == "(extra key)") in fields):
+                continue
+            fields.add((p, r == "(extra key)"))
+            out.append((f"{'.'.join(map(str, p))} = {r!r}", d))
+        return out
 
 
 @pytest.fixture(scope="session")

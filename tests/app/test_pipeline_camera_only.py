@@ -4,6 +4,7 @@ truth, an IMU that starts late and dies, and a tag16h5 run."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fusion.pipeline import run_headless
 
@@ -24,6 +25,7 @@ def _jitter(ps: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(np.diff(ps, 2, axis=0) ** 2, axis=1))))
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_camera_only_run_is_vision_only_within_1_5x_tags_and_smoother(sim_rig):
     rig = _Frozen(sim_rig("tank", seed=2, duration_s=8.0, fps=15.0, imu=False))
     res = run_headless(rig)

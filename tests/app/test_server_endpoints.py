@@ -8,7 +8,8 @@ from collections import Counter
 
 import pytest
 import requests
-from live_server_fixtures import TOKEN, read_sse, start_live_server
+
+from tests.app.live_server import TOKEN, read_sse, start_live_server
 
 
 @pytest.fixture(scope="module")

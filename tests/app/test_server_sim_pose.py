@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 import pytest
-from live_server_fixtures import start_live_server
 
 from drivers.sim.rig import SimRig
+from tests.app.live_server import start_live_server
 
 
 def _sim_rig():

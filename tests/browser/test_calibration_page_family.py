@@ -3,14 +3,10 @@ family whose ids do not cover the map is refused with the tag named, another one
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
 from dashboard_browser_fixtures import ARGS, chromium_or_skip  # noqa: E402
-from live_server_fixtures import TOKEN, start_live_server  # noqa: E402
+
+from tests.app.live_server import TOKEN, start_live_server  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

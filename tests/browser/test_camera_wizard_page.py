@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
-from camera_wizard_fixtures import TRUE_CAMERA, BoardRuntime, quick_camera  # noqa: E402
 from dashboard_browser_fixtures import ARGS, chromium_or_skip  # noqa: E402
-from live_server_fixtures import stop_wsgi_server  # noqa: E402
+
+from tests.app.live_server import stop_wsgi_server  # noqa: E402
+from tests.app.wizards.board_runtime import TRUE_CAMERA, BoardRuntime, quick_camera  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-sys.path.insert(0, str(Path(__file__).parents[1] / "app"))
 from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
-from live_server_fixtures import TOKEN, free_port, start_live_server  # noqa: E402
+
+from tests.app.live_server import TOKEN, free_port, start_live_server  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

@@ -3,17 +3,14 @@ without a reload, a refused video stream said on the page, and a 360 px screen w
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-sys.path.insert(0, str(Path(__file__).parents[1] / "app"))
 from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
-from live_server_fixtures import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server  # noqa: E402
+
+from tests.app.live_server import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

@@ -3,16 +3,11 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-sys.path.insert(0, str(Path(__file__).parents[1] / "app"))
 from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
-from live_server_fixtures import TOKEN, make_rig, start_live_server  # noqa: E402
+
+from tests.app.live_server import TOKEN, make_rig, start_live_server  # noqa: E402
 
 pytestmark = pytest.mark.browser
 

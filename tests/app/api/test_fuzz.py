@@ -8,18 +8,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from live_server_fixtures import TOKEN, start_live_server
+
+from tests.app.live_server import TOKEN
 
 ST = Path(sys.executable).with_name("st")
 
 
-@pytest.fixture
-def live(tmp_path):
-    srv = start_live_server(tmp_path / "cfg")
-    yield srv
-    srv.close()
-
-
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 @pytest.mark.timeout(180)
 def test_fuzz_finds_no_server_error(live, tmp_path):
     exe = str(ST) if ST.exists() else shutil.which("st")

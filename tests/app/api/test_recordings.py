@@ -2,24 +2,20 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
-import replay_fixtures as fx  # noqa: E402
+from tests.drivers import replay_fixtures as fx  # noqa: E402
 
 TOKEN = "api-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, make_app):
     from app.compose import build_runtime
     from app.config import Config
-    from app.server import create_app
     from drivers.recording.replay import ReplayRig
 
     root = tmp_path_factory.mktemp("api")
@@ -30,9 +26,7 @@ def setup(tmp_path_factory):
     (data / "junk.mcap").write_bytes(b"not a recording at all")
     rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app(overrides={
-        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
-        "CONFIG_DIR": str(root / "c"), "TESTING": True}, runtime=rt)
+    app = make_app(rt, config_dir=root / "c", data_dir=data, token=TOKEN)
     yield app.test_client(), data
     rt.stop()
 

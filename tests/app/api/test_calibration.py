@@ -4,17 +4,7 @@ from __future__ import annotations
 
 import json
 
-import pytest
-from live_server_fixtures import start_live_server
-
 from calibration_store.schema import Calibration
-
-
-@pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    srv = start_live_server(tmp_path_factory.mktemp("cfg"))
-    yield srv
-    srv.close()
 
 
 def _cal_doc(fx: float) -> dict:
@@ -126,8 +116,8 @@ def test_tagmap_of_another_family_sets_the_id_range_and_the_detector(live):
 
 
 def test_the_api_refuses_what_the_schema_refuses(live, schema_cases):
-    """Every variant of a good calibration / tag map / tag edit that the published JSON Schema
-    refuses is a 400 from the API, and nothing changes."""
+    """A variant of each field of a good calibration / tag map / tag edit that the published JSON
+    Schema refuses is a 400 from the API, and nothing changes (every variant: test_json_schema)."""
     cal, tm = live.runtime.calibration.to_dict(), live.runtime.tagmap.to_dict()
     tag = {"id": 7, "size": 0.1, "position": [0, 0, 1], "orientation_wxyz": [1, 0, 0, 0]}
     good_map = {"schema": "seapose.tagmap/1", "family": "tag36h11",
@@ -136,8 +126,8 @@ def test_the_api_refuses_what_the_schema_refuses(live, schema_cases):
              ("PUT", "/api/v1/tagmap", "TagMap", good_map),
              ("POST", "/api/v1/tagmap/tags", "TagEdit", tag)]
     for method, url, name, good in cases:
-        refused = schema_cases.refused(name, good)
-        assert len(refused) > 20
+        refused = schema_cases.refused(name, good, per_field=True)  # each field once: ~80 requests
+        assert len(refused) > 10
         for where, doc in refused:
             r = live.request(method, url, json=doc)
             assert r.status_code == 400, f"{method} {url} with {where}: {r.status_code} {r.text}"

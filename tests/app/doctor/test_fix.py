@@ -5,11 +5,11 @@ from __future__ import annotations
 import io
 
 import pytest
-from doctor_fixtures import copy_fixture, problems, run_doctor, run_json, write_good_calibration
 
 from app.doctor.context import DoctorContext
 from app.doctor.fixes import FixError, apply_edit, apply_edits
 from app.doctor.result import FileEdit
+from tests.app.doctor.trees import copy_fixture, problems, run_doctor, run_json, write_good_calibration
 
 
 @pytest.fixture(autouse=True)

@@ -3,7 +3,15 @@
 from __future__ import annotations
 
 import pytest
-from doctor_fixtures import BOOT_FIXTURES, USERS, problems, run_doctor, run_json, write_good_calibration
+
+from tests.app.doctor.trees import (
+    BOOT_FIXTURES,
+    USERS,
+    problems,
+    run_doctor,
+    run_json,
+    write_good_calibration,
+)
 
 # fixture -> {check id: status} of every problem it must report (and nothing else, calibration aside)
 EXPECTED = {

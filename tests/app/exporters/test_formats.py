@@ -4,20 +4,16 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
-import replay_fixtures as fx  # noqa: E402
-
 from app.cli import main  # noqa: E402
 from calibration_store.schema import Calibration  # noqa: E402
 from core.samples import Frame  # noqa: E402
 from drivers.recording.writer import Recorder  # noqa: E402
+from tests.drivers import replay_fixtures as fx  # noqa: E402
 
 
 def _tag_image(tag_id: int, shift: int) -> np.ndarray:

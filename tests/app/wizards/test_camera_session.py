@@ -7,11 +7,10 @@ import time
 import cv2
 import numpy as np
 import pytest
-from camera_wizard_fixtures import START_CAMERA, TRUE_CAMERA, BoardRuntime, quick_camera
 
-from app.server import create_app
 from calibration_store.store import CalibrationStore
 from core.board import BoardSpec
+from tests.app.wizards.board_runtime import START_CAMERA, TRUE_CAMERA, BoardRuntime, quick_camera
 
 TOKEN = "camera-wizard-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -19,10 +18,10 @@ BASE = "/api/v1/wizards/camera"
 
 
 @pytest.fixture
-def session(tmp_path):
+def session(tmp_path, make_app):
     store = CalibrationStore(tmp_path / "calibration.json")
     rt = BoardRuntime(quick_camera(seed=1), store=store)
-    app = create_app(overrides={"TESTING": True, "API_TOKEN": TOKEN, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
+    app = make_app(rt, config_dir=tmp_path, token=TOKEN)
     client = app.test_client()
     yield rt, client, store
     wiz = app.extensions.get("seapose.camera_wizard")
@@ -53,6 +52,7 @@ def _wait(client, pred, timeout=90.0):
     return st
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_operator_session_recovers_the_simulated_intrinsics(session):
     rt, client, store = session
     r = client.post(f"{BASE}/start", json={"board": {"kind": "checkerboard", "cols": 10, "rows": 7,
@@ -143,10 +143,11 @@ def test_mjpeg_stream_sends_annotated_frames(session):
     assert client.get(f"{BASE}/undistorted.jpg").status_code == 409  # no result yet
 
 
-def test_charuco_session_with_partial_close_ups(tmp_path):
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
+def test_charuco_session_with_partial_close_ups(tmp_path, make_app):
     board = BoardSpec("charuco", 7, 5, 0.035, dictionary="DICT_4X4_50")
     rt = BoardRuntime(quick_camera(board, seed=2))
-    app = create_app(overrides={"TESTING": True, "AUTH": False, "CONFIG_DIR": str(tmp_path)}, runtime=rt)
+    app = make_app(rt, config_dir=tmp_path, token=None)
     client = app.test_client()
     try:
         assert client.post(f"{BASE}/start", json={"board": board.to_dict()}).status_code == 200

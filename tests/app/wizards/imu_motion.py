@@ -95,7 +95,7 @@ class EmulatedServer:
     thread: threading.Thread
 
     def close(self) -> None:
-        from live_server_fixtures import stop_wsgi_server
+        from tests.app.live_server import stop_wsgi_server
 
         stop_wsgi_server(self.server, self.thread)
         self.runtime.stop()
@@ -105,8 +105,6 @@ class EmulatedServer:
 def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0,
                           motion: ScriptedMotion | None = None) -> EmulatedServer:
     """Emulated BNO055 on a pty (scripted motion) -> real driver -> live rig -> runtime -> waitress."""
-    from live_server_fixtures import free_port
-
     from app.compose import build_runtime
     from app.config import Config
     from app.server import create_app, create_wsgi_server
@@ -115,6 +113,7 @@ def start_emulated_server(config_dir: Path, token: str, face_hold_s: float = 1.0
     from drivers.bno055.emulator import Bno055Emulator
     from drivers.bno055.live import LiveImuSource
     from drivers.live_rig import LiveRig
+    from tests.app.live_server import free_port
 
     motion = motion or ScriptedMotion()
     emu = Bno055Emulator(motion, autocal_s=None, boot_s=0.05).start()

@@ -3,19 +3,11 @@
 from __future__ import annotations
 
 import pytest
-from live_server_fixtures import start_live_server
 
 from app.openapi import flask_rule_to_path
 from calibration_store.json_schema import json_schemas
 
 STATE_CHANGING = {"post", "put", "patch", "delete"}
-
-
-@pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    srv = start_live_server(tmp_path_factory.mktemp("cfg"))
-    yield srv
-    srv.close()
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,9 @@ solve again, accept into tagmap.json with history; the 409s of calls out of turn
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from live_server_fixtures import wait_for  # noqa: E402
+from tests.app.live_server import wait_for  # noqa: E402
 
 TOKEN = "survey-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -17,14 +13,12 @@ ROUTES = ("start", "stop", "solve", "accept", "discard")
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    from live_server_fixtures import free_port
-
+def setup(tmp_path_factory, make_app):
     from app.compose import build_runtime
     from app.config import Config
-    from app.server import create_app
     from calibration_store.store import TagMapStore
     from drivers.sim.rig import SimRig
+    from tests.app.live_server import free_port
 
     root = tmp_path_factory.mktemp("survey")
     data = root / "data"
@@ -36,9 +30,7 @@ def setup(tmp_path_factory):
     viz.open()
     rt.add_output(viz)
     rt.start()
-    app = create_app(overrides={
-        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
-        "CONFIG_DIR": str(root / "c"), "TESTING": True}, runtime=rt)
+    app = make_app(rt, config_dir=root / "c", data_dir=data, token=TOKEN)
     store = TagMapStore(root / "c" / "tagmap.json")
     store.save(rt.tagmap)  # the hand-measured map on disk, as a live server has it
     app.extensions["seapose.tagmap_store"] = store
@@ -96,6 +88,7 @@ def test_openapi_documents_every_survey_route(setup):
     assert "security" not in paths["/api/v1/survey"]["get"]
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_record_solve_discard_solve_accept(setup):
     client, rt, store, data, viz = setup
     prior = rt.tagmap

@@ -13,7 +13,7 @@ from app.commands import doctor as doctor_cmd
 from calibration_store.schema import Calibration, CameraCalibration, ImuCalibration, Tag, TagMap
 from core.geometry import Pose
 
-BOOT_FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "boot"
+BOOT_FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "boot"
 USERS = {"bookworm-good": "pi", "bookworm-fresh": "pi", "bookworm-broken": "pi",
          "ubuntu2204-good": "ubuntu", "ubuntu2204-broken": "ubuntu"}
 

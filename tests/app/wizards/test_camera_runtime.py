@@ -5,10 +5,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from app.compose import build_runtime
 from app.config import Config
-from app.server import create_app
 from calibration_store.schema import Extrinsics
 from calibration_store.store import CalibrationStore
 from drivers.sim_board import SimBoardCamera, SimBoardRig, operator_script
@@ -16,16 +16,15 @@ from drivers.sim_board import SimBoardCamera, SimBoardRig, operator_script
 BASE = "/api/v1/wizards/camera"
 
 
-def test_real_runtime_session_reaches_good_enough_and_saves(tmp_path):
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
+def test_real_runtime_session_reaches_good_enough_and_saves(tmp_path, make_app):
     probe = SimBoardCamera(realtime=False)
     script = operator_script(probe.board, probe.camera, seed=3, hold=5, move=3)
     camera = SimBoardCamera(script=script, realtime=True, fps=30.0, seed=3)
     store = CalibrationStore(tmp_path / "calibration.json")
     rt = build_runtime(Config(), SimBoardRig(camera), store=store)
     rt.start()
-    app = create_app(overrides={
-        "AUTH": False, "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
-        "RECORDINGS_DIR": str(tmp_path)}, runtime=rt)
+    app = make_app(rt, config_dir=tmp_path, token=None, TESTING=False)
     client = app.test_client()
     try:
         assert client.post(f"{BASE}/start", json={}).status_code == 200

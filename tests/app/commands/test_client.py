@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import json
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
 
 from app.cli import main  # noqa: E402
 
@@ -37,10 +34,10 @@ def _source_recording(path: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(tmp_path_factory, make_app):
     from app.compose import build_runtime
     from app.config import Config
-    from app.server import create_app, create_wsgi_server
+    from app.server import create_wsgi_server
     from drivers.recording.replay import ReplayRig
 
     root = tmp_path_factory.mktemp("client")
@@ -50,9 +47,7 @@ def server(tmp_path_factory):
     data.mkdir()
     rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app(overrides={
-        "AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data), "RECORDINGS_DIR": str(data),
-                      "CONFIG_DIR": str(root / "cfg")}, runtime=rt)
+    app = make_app(rt, config_dir=root / "cfg", data_dir=data, token=TOKEN, TESTING=False)
     port = _port()
     srv = create_wsgi_server(app, "127.0.0.1", port)
     th = threading.Thread(target=srv.run, daemon=True)

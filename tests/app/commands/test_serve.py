@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import requests
-from live_server_fixtures import free_port
 
 from calibration_store.schema import Calibration, TagMap
 from core.samples import CalibLevels, Frame, ImuSample
 from drivers.recording.writer import Recorder
+from tests.app.live_server import free_port
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture
@@ -70,6 +70,7 @@ def _stop(proc: subprocess.Popen) -> tuple[int, str]:
     return proc.returncode, err
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 @pytest.mark.timeout(120)
 def test_serve_makes_token_once_and_stops_on_sigterm(recording, tmp_path, _isolated_config_dir):
     env = dict(os.environ)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from doctor_fixtures import copy_fixture
-
 from app.doctor import service as service_check
 from app.doctor.context import DoctorContext
 from app.doctor.result import Status
 from app.service import ServiceSpec, render_unit
+from tests.app.doctor.trees import copy_fixture
 
 PROG = "/opt/seapose/.venv/bin/seapose"
 

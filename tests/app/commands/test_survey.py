@@ -34,6 +34,7 @@ def _last_json(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_survey_writes_the_map_and_the_report(survey_recording, tmp_path, capsys):
     path, truth, measured = survey_recording
     out, rep = tmp_path / "tagmap.json", tmp_path / "report"

@@ -3,24 +3,20 @@
 from __future__ import annotations
 
 import os
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "drivers"))
-import replay_fixtures as fx  # noqa: E402
+from tests.drivers import replay_fixtures as fx  # noqa: E402
 
 TOKEN = "files-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 @pytest.fixture
-def setup(tmp_path):
+def setup(tmp_path, make_app):
     from app.compose import build_runtime
     from app.config import Config
-    from app.server import create_app
     from drivers.recording.replay import ReplayRig
 
     src = tmp_path / "src.mcap"
@@ -33,9 +29,7 @@ def setup(tmp_path):
     os.symlink(outside, data / "link.mcap")
     rt = build_runtime(Config(), ReplayRig(src, speed=1.0, loop=True))
     rt.start()
-    app = create_app(overrides={"AUTH": True, "API_TOKEN": TOKEN, "DATA_DIR": str(data),
-                                "RECORDINGS_DIR": str(data), "CONFIG_DIR": str(tmp_path / "c"),
-                                "TESTING": True}, runtime=rt)
+    app = make_app(rt, config_dir=tmp_path / "c", data_dir=data, token=TOKEN)
     yield app.test_client(), data, outside, rt
     jobs = app.extensions.get("seapose.recording_reports")
     if jobs is not None:
@@ -77,6 +71,7 @@ def test_delete_removes_the_file_and_refuses_the_live_one(setup):
     assert (data / "live.mcap").exists()
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_the_report_runs_seapose_replay_once_at_a_time(setup):
     client, data, _, _ = setup
     assert client.get("/api/v1/recordings/dive1.mcap/report").get_json()["state"] == "none"

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from doctor_fixtures import BOOT_FIXTURES, problems, run_json
 
 from app.doctor.bno055 import check_bno055
 from app.doctor.context import DoctorContext
 from app.doctor.result import Status
 from drivers.bno055 import emulator  # noqa: E402
+from tests.app.doctor.trees import BOOT_FIXTURES, problems, run_json
 
 
 @pytest.fixture

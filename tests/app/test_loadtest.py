@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from live_server_fixtures import make_rig
 
 from app.loadtest import run_benchmark
+from tests.app.live_server import make_rig
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 @pytest.mark.timeout(120)
 def test_short_load_no_client_error_and_pipeline_keeps_its_rate():
     res = run_benchmark(8.0, baseline_s=4.0, sse=10, mjpeg=3, rest_rps=20.0, rig=make_rig())

@@ -6,12 +6,12 @@ import time
 
 import numpy as np
 import pytest
-from imu_wizard_motion import FACE_ORDER, FACE_R, ScriptedMotion, start_emulated_server
-from live_server_fixtures import TOKEN
 
 from app.runtime import Broadcaster
 from app.wizards.imu import ImuWizard, WizardError
 from calibration_store.schema import Calibration
+from tests.app.live_server import TOKEN
+from tests.app.wizards.imu_motion import FACE_ORDER, FACE_R, ScriptedMotion, start_emulated_server
 
 
 class _Clock:
@@ -102,6 +102,7 @@ def emulated(tmp_path):
     srv.close()
 
 
+@pytest.mark.slow  # > 10 s on a loaded 2-core host; make test runs it
 def test_wizard_walks_its_steps_against_the_emulated_bno055_and_saves(emulated):
     import requests
 

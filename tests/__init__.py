@@ -1,0 +1,1 @@
+"""The test suite: tests/app is a package mirroring app/, so its helpers import as `tests.app.<module>`."""
