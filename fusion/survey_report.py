@@ -49,7 +49,7 @@ def _results(frames, selected, solved, prior: TagMap, prior_by_id, anchors, refu
         # viewing directions (tag frame) of the adjusted frames: their spread and the mean obliquity
         d = (cams_p[prob.obs_cam[sel]] - p) @ R
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        entry["viewing_spread_deg"] = round(_max_pairwise_angle_deg(d), 2)
+        entry["viewing_spread_deg"] = round(max_pairwise_angle_deg(d), 2)
         off_normal = np.degrees(np.arccos(np.clip(d[:, 2], -1.0, 1.0)))
         entry["mean_view_off_normal_deg"] = round(float(np.mean(off_normal)), 2)
         if tid in anchors:
@@ -91,7 +91,7 @@ def _results(frames, selected, solved, prior: TagMap, prior_by_id, anchors, refu
     return report_tags, tagmap, cov_out
 
 
-def _max_pairwise_angle_deg(d: np.ndarray) -> float:
+def max_pairwise_angle_deg(d: np.ndarray) -> float:
     """Largest angle between two of the unit vectors ``d`` (N, 3), deg (on at most 300 of them)."""
     if len(d) < 2:
         return 0.0
