@@ -18,7 +18,7 @@ OUTAGE_MAX_S = 6.0
 
 
 def _position_cov(s) -> np.ndarray | None:
-    """A (3, 3) position covariance from a sigma (3,), a covariance (3, 3) or a full P (15, 15)."""
+    """A (3, 3) position covariance from a sigma (3,), a covariance (3, 3) or a full P (the error state)."""
     if s is None:
         return None
     a = np.asarray(s, float)
@@ -28,7 +28,7 @@ def _position_cov(s) -> np.ndarray | None:
         return a
     if a.ndim == 2 and a.shape[0] >= 3 and a.shape[0] == a.shape[1]:
         return a[:3, :3]
-    raise ValueError(f"fused_sigma entries must be (3,), (3, 3) or (15, 15), got {a.shape}")
+    raise ValueError(f"fused_sigma entries must be (3,), (3, 3) or a square P, got {a.shape}")
 
 
 def hold(poses: Sequence[Pose | None]) -> list[Pose | None]:
@@ -113,7 +113,7 @@ def evaluate(
     fused, tag_only, imu_only : sequences of Pose or None (N,)
         ``T_world_cam`` per frame; None where the estimator has none. ``tag_only`` is held
         through gaps here (a None repeats the last pose), as an operator would see it.
-    fused_sigma : sequence (N,) of sigma (3,) / covariance (3, 3) / P (15, 15), or None
+    fused_sigma : sequence (N,) of sigma (3,) / covariance (3, 3) / P (square), or None
         The fused position uncertainty, for the NEES.
     truth : sequence of Pose (N,)
     tags_in_view : sequence of bool (N,) or None

@@ -27,6 +27,7 @@ from fusion.state import (
     BA_SL,
     BG_SL,
     DIM,
+    KA_SL,
     P_SL,
     TH_SL,
     V_SL,
@@ -192,12 +193,13 @@ class FusedEstimate:
     v_world : numpy.ndarray (3,)     m/s
     gyro_bias : numpy.ndarray (3,)   rad/s, imu frame
     accel_bias : numpy.ndarray (3,)  m/s^2, imu frame
-    P : numpy.ndarray (15, 15)       error-state covariance [dp, dv, dtheta (imu), dbg, dba]
+    P : numpy.ndarray (24, 24)       error-state covariance [dp, dv, dtheta (imu), dbg, dba, dK]
     sigma_position_m : numpy.ndarray (3,)     1-sigma of the IMU position, world axes
     sigma_attitude_rad : numpy.ndarray (3,)   1-sigma of the attitude error, imu axes
     state : str                      one of ``STATES``
     seconds_since_tag : float or None  since the last accepted tag update (None: none yet)
     reset_count : int                (re)initialisations so far (1 after the first fix)
+    accel_gain : numpy.ndarray (3, 3) or None  the accelerometer's sensitivity correction ``K``
     """
 
     t_ns: int
@@ -212,6 +214,7 @@ class FusedEstimate:
     state: str
     seconds_since_tag: float | None = None
     reset_count: int = 0
+    accel_gain: np.ndarray | None = None
 
     @property
     def sigma_velocity_mps(self) -> np.ndarray:
@@ -225,6 +228,9 @@ class FusedEstimate:
         d["accel_bias_mps2"] = [float(a) for a in self.accel_bias]
         d["sigma"]["gyro_bias_radps"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[BG_SL], 0, None))]
         d["sigma"]["accel_bias_mps2"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[BA_SL], 0, None))]
+        if self.accel_gain is not None:
+            d["accel_gain"] = [float(a) for a in np.ravel(self.accel_gain)]
+            d["sigma"]["accel_gain"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[KA_SL], 0, None))]
         return d
 
 
@@ -607,9 +613,11 @@ class PoseFilter:
         # keep what was learnt of the biases, unless the old state had run away
         sane = (old is not None and old.is_finite() and np.all(np.abs(old.gyro_bias) < 0.1)
                 and np.all(np.abs(old.accel_bias) < 1.0))
+        sane = sane and bool(np.all(np.abs(old.accel_gain) < 0.1))
         gb = old.gyro_bias if sane else None
         ab = old.accel_bias if sane else None
-        x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab)
+        ka = old.accel_gain if sane else None
+        x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka)
         P = self._initial_covariance(x, tag_pose)
         if o.init_gravity_align:
             x, P = self._gravity_align(x, P, k)
@@ -656,6 +664,7 @@ class PoseFilter:
         P[V_SL, V_SL] = np.eye(3) * o.init_sigma_velocity**2
         P[BG_SL, BG_SL] = np.eye(3) * o.noise.gyro_bias_prior**2
         P[BA_SL, BA_SL] = np.eye(3) * o.noise.accel_bias_prior**2
+        P[KA_SL, KA_SL] = np.eye(9) * o.noise.accel_gain_prior**2
         return 0.5 * (P + P.T)
 
     def _gravity_align(self, x: NominalState, P: np.ndarray, k: int) -> tuple[NominalState, np.ndarray]:
@@ -675,13 +684,15 @@ class PoseFilter:
             return x, P
         z = A.mean(axis=0)
         g_imu = x.R_world_imu.T @ np.array([0.0, 0.0, g])
+        # The reading is (I + K)^-1 f + b, to first order f - K f + b.
         H = np.zeros((3, DIM))
         H[:, TH_SL] = skew(g_imu)
         H[:, BA_SL] = np.eye(3)
+        H[:, KA_SL] = -np.kron(np.eye(3), g_imu[None, :])
         # Residual motion of a hand-held or floating rig: 0.05 m/s^2 per axis.
         R = np.eye(3) * (0.05**2 + self.options.noise.accel_noise_density**2 * 100.0 / len(win))
         try:
-            res = ekf_update(np.zeros(DIM), P, H, z - (g_imu + x.accel_bias), R)
+            res = ekf_update(np.zeros(DIM), P, H, z - (g_imu - x.accel_gain @ g_imu + x.accel_bias), R)
         except np.linalg.LinAlgError:
             return x, P
         return inject(x, res.x), reset_covariance(res.P, res.x[TH_SL])
@@ -716,6 +727,7 @@ class PoseFilter:
             P=e.P.copy(), sigma_position_m=np.sqrt(d[P_SL]), sigma_attitude_rad=np.sqrt(d[TH_SL]),
             state=self._state_name(e), seconds_since_tag=self._seconds_since_tag(e.t_ns),
             reset_count=self._reinit_count + (1 if self._initialized else 0),
+            accel_gain=e.x.accel_gain.copy(),
         )
 
     def _estimate_at_time(self, t: int) -> FusedEstimate | None:

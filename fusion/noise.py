@@ -49,7 +49,13 @@ class ImuNoise:
     accel_turn_walk : float
         Those errors acting on gravity: a bias while the attitude holds, which moves as the IMU
         turns. The accelerometer bias walks by this fraction of gravity per sqrt(radian)
-        turned (datasheet: 1 % sensitivity tolerance, 1 % cross-axis).
+        turned. Off (0) by default: the gain states below estimate those errors instead.
+    accel_gain_prior : float
+        1-sigma at start of each of the nine terms of the accelerometer's sensitivity
+        correction ``K`` (scale factors on the diagonal, cross-axis terms off it); 0 keeps ``K``
+        at zero (the gain states are then inert).
+    accel_gain_random_walk : float
+        Their random walk, 1/sqrt(s) (sensitivity drifts with temperature).
 
     References
     ----------
@@ -69,11 +75,14 @@ class ImuNoise:
     gravity: float = _G  # m/s^2
     gyro_scale_noise: float = 0.01  # (rad/s/sqrt(Hz)) / (rad/s)
     accel_scale_noise: float = 0.01  # (m/s^2/sqrt(Hz)) / (m/s^2)
-    accel_turn_walk: float = 0.005  # (m/s^2 / sqrt(rad)) / (m/s^2)
+    accel_turn_walk: float = 0.0  # (m/s^2 / sqrt(rad)) / (m/s^2)
+    accel_gain_prior: float = 0.015
+    accel_gain_random_walk: float = 1e-4  # 1/sqrt(s)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            zero_ok = name in ("gyro_scale_noise", "accel_scale_noise", "accel_turn_walk")
+            zero_ok = name in ("gyro_scale_noise", "accel_scale_noise", "accel_turn_walk", "accel_gain_prior",
+                               "accel_gain_random_walk")
             if not (isinstance(value, int | float) and math.isfinite(value) and (value > 0 or
                                                                                (zero_ok and value == 0))):
                 raise ValueError(f"ImuNoise.{name} must be a finite number > 0, got {value!r}")

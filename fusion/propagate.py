@@ -17,7 +17,7 @@ import numpy as np
 
 from core.geometry import exp_so3, skew
 from fusion.noise import ImuNoise
-from fusion.state import BA_SL, BG_SL, DIM, P_SL, TH_SL, V_SL, NominalState
+from fusion.state import BA_SL, BG_SL, DIM, KA_SL, P_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def propagate(
     Parameters
     ----------
     x : NominalState
-    P : numpy.ndarray (15, 15)
+    P : numpy.ndarray (24, 24)
     accel : numpy.ndarray (3,)
         Specific force over the interval, imu frame, m/s^2 (+g on the up axis at rest).
     gyro : numpy.ndarray (3,)
@@ -49,7 +49,7 @@ def propagate(
 
     Returns
     -------
-    (NominalState, numpy.ndarray (15, 15))
+    (NominalState, numpy.ndarray (24, 24))
 
     References
     ----------
@@ -57,16 +57,20 @@ def propagate(
     eq. 260, error-state Jacobian eq. 269-270 (right/local attitude error), noise
     impulses eq. 271 (``V_i = sigma_a^2 dt I`` from the densities).
     """
-    x_new, R, E_half, R_mid, a_imu, w_imu = _kinematics(x, accel, gyro, dt, noise.gravity)
+    x_new, R, E_half, R_mid, a_imu, w_imu, u = _kinematics(x, accel, gyro, dt, noise.gravity)
 
     F = _F_TEMPLATE.copy()
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
+    RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
+    RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
     F[P_SL, V_SL] = _I3 * dt
     F[P_SL, TH_SL] = (-0.5 * dt * dt) * RA_th
-    F[P_SL, BA_SL] = (-0.5 * dt * dt) * R_mid
+    F[P_SL, BA_SL] = (-0.5 * dt * dt) * RG
+    F[P_SL, KA_SL] = (0.5 * dt * dt) * RU
     F[V_SL, TH_SL] = -dt * RA_th
-    F[V_SL, BA_SL] = -dt * R_mid
+    F[V_SL, BA_SL] = -dt * RG
+    F[V_SL, KA_SL] = dt * RU
     F[V_SL, BG_SL] = (0.5 * dt * dt) * RA  # through R_mid
     F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
     F[TH_SL, BG_SL] = (skew(w_imu) * (0.5 * dt) - _I3) * dt  # -(right Jacobian, first order) dt
@@ -107,9 +111,10 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
-    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu), the
-    intermediates the Jacobian reuses."""
-    a_imu = np.asarray(accel, float) - x.accel_bias
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u), the
+    intermediates the Jacobian reuses (``u``: the reading less the bias, before the gain)."""
+    u = np.asarray(accel, float) - x.accel_bias
+    a_imu = u + x.accel_gain @ u
     w_imu = np.asarray(gyro, float) - x.gyro_bias
     wx, wy, wz = w_imu.tolist()
     R = x.R_world_imu
@@ -141,12 +146,12 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
-    return NominalState(p, v, q, x.gyro_bias, x.accel_bias), R, E_half, R_mid, a_imu, w_imu
+    return NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain), R, E_half, R_mid, a_imu, w_imu, u
 
 
 def _noise_diagonal(noise: ImuNoise) -> np.ndarray:
-    """Diagonal (15,) of the continuous-time process noise: white noise on v and theta, random walks
-    on the biases (the same for every step, so kept on the noise object)."""
+    """Diagonal (24,) of the continuous-time process noise: white noise on v and theta, random walks
+    on the biases and the accelerometer's gain (the same for every step, so kept on the noise object)."""
     d = noise.__dict__.get("_diag")
     if d is None:
         d = np.zeros(DIM)
@@ -154,5 +159,6 @@ def _noise_diagonal(noise: ImuNoise) -> np.ndarray:
         d[TH_SL] = noise.gyro_noise_density**2
         d[BG_SL] = noise.gyro_bias_random_walk**2
         d[BA_SL] = noise.accel_bias_random_walk**2
+        d[KA_SL] = noise.accel_gain_random_walk**2 if noise.accel_gain_prior > 0 else 0.0
         object.__setattr__(noise, "_diag", d)  # ImuNoise is frozen; this is a cache, not a field
     return d

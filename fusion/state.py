@@ -1,10 +1,10 @@
-"""The error-state EKF's nominal state, its 15-dim error-state layout and the injection/reset steps."""
+"""The error-state EKF's nominal state, its 24-dim error-state layout and the injection/reset steps."""
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -12,14 +12,16 @@ from core.geometry import Pose, exp_so3, log_so3, quat_mul, quat_normalize, quat
 
 log = logging.getLogger(__name__)
 
-# Error-state layout (Sola 2017, eq. 256): [dp, dv, dtheta, dbg, dba], all in world except
-# dtheta (right/local perturbation of R_world_imu, imu frame, rad).
+# Error-state layout (Sola 2017, eq. 256): [dp, dv, dtheta, dbg, dba, dK], all in world except
+# dtheta (right/local perturbation of R_world_imu, imu frame, rad) and dK, the accelerometer's
+# sensitivity correction (row-major 3 x 3, imu frame, dimensionless).
 P_SL = slice(0, 3)  # position error, world, m
 V_SL = slice(3, 6)  # velocity error, world, m/s
 TH_SL = slice(6, 9)  # attitude error, imu frame, rad
 BG_SL = slice(9, 12)  # gyro bias error, rad/s
 BA_SL = slice(12, 15)  # accel bias error, m/s^2
-DIM = 15
+KA_SL = slice(15, 24)  # accel sensitivity error, row-major 3 x 3
+DIM = 24
 
 
 @dataclass(frozen=True)
@@ -37,7 +39,12 @@ class NominalState:
     gyro_bias : numpy.ndarray (3,)
         Gyroscope bias, imu frame, rad/s (``gyro_measured = omega + gyro_bias``).
     accel_bias : numpy.ndarray (3,)
-        Accelerometer bias, imu frame, m/s^2 (``accel_measured = f + accel_bias``).
+        Accelerometer bias, imu frame, m/s^2.
+    accel_gain : numpy.ndarray (3, 3)
+        Accelerometer sensitivity correction ``K``, imu frame: the specific force is
+        ``f = (I + K) (accel_measured - accel_bias)``. A BNO055's scale-factor and cross-axis
+        errors (datasheet: of the order of 1 %) turn gravity into a bias that changes with every
+        turn, which the bias states alone cannot follow.
     """
 
     p_world_imu: np.ndarray
@@ -45,6 +52,7 @@ class NominalState:
     q_world_imu_wxyz: np.ndarray
     gyro_bias: np.ndarray
     accel_bias: np.ndarray
+    accel_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     @property
     def R_world_imu(self) -> np.ndarray:
@@ -57,10 +65,11 @@ class NominalState:
     def is_finite(self) -> bool:
         # A sum is finite only if every term is (checked for every frame: one reduction, not five).
         return math.isfinite(self.p_world_imu.sum() + self.v_world.sum() + self.q_world_imu_wxyz.sum()
-                             + self.gyro_bias.sum() + self.accel_bias.sum())
+                             + self.gyro_bias.sum() + self.accel_bias.sum() + self.accel_gain.sum())
 
     @staticmethod
-    def from_pose(T_world_imu: Pose, v_world=None, gyro_bias=None, accel_bias=None) -> NominalState:
+    def from_pose(T_world_imu: Pose, v_world=None, gyro_bias=None, accel_bias=None,
+                  accel_gain=None) -> NominalState:
         z = np.zeros(3)
         return NominalState(
             np.asarray(T_world_imu.t, float).copy(),
@@ -68,11 +77,12 @@ class NominalState:
             T_world_imu.q_wxyz,
             z.copy() if gyro_bias is None else np.asarray(gyro_bias, float).copy(),
             z.copy() if accel_bias is None else np.asarray(accel_bias, float).copy(),
+            np.zeros((3, 3)) if accel_gain is None else np.asarray(accel_gain, float).reshape(3, 3).copy(),
         )
 
 
 def inject(x: NominalState, dx: np.ndarray) -> NominalState:
-    """Add an error-state correction ``dx`` (15,) to the nominal state (Sola 2017, eq. 282)."""
+    """Add an error-state correction ``dx`` (24,) to the nominal state (Sola 2017, eq. 282)."""
     dq = np.array([1.0, *(0.5 * dx[TH_SL])])
     theta = float(np.linalg.norm(dx[TH_SL]))
     if theta > 1e-6:
@@ -83,17 +93,19 @@ def inject(x: NominalState, dx: np.ndarray) -> NominalState:
         quat_normalize(quat_mul(x.q_world_imu_wxyz, dq)),
         x.gyro_bias + dx[BG_SL],
         x.accel_bias + dx[BA_SL],
+        x.accel_gain + dx[KA_SL].reshape(3, 3),
     )
 
 
 def difference(x: NominalState, x0: NominalState) -> np.ndarray:
-    """The error state (15,) that takes ``x0`` to ``x`` (``inject(x0, difference(x, x0)) == x``)."""
+    """The error state (24,) that takes ``x0`` to ``x`` (``inject(x0, difference(x, x0)) == x``)."""
     dx = np.empty(DIM)
     dx[P_SL] = x.p_world_imu - x0.p_world_imu
     dx[V_SL] = x.v_world - x0.v_world
     dx[TH_SL] = log_so3(x0.R_world_imu.T @ x.R_world_imu)
     dx[BG_SL] = x.gyro_bias - x0.gyro_bias
     dx[BA_SL] = x.accel_bias - x0.accel_bias
+    dx[KA_SL] = (x.accel_gain - x0.accel_gain).ravel()
     return dx
 
 
@@ -109,7 +121,7 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     return G @ P @ G.T
 
 
-__all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "DIM", "NominalState", "inject", "difference",
+__all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "KA_SL", "DIM", "NominalState", "inject", "difference",
            "reset_covariance", "exp_so3"]
 
 

@@ -109,7 +109,7 @@ def predict_corners(
     Returns
     -------
     uv : numpy.ndarray (N, 2)
-    H : numpy.ndarray (2N, 15)
+    H : numpy.ndarray (2N, DIM)
         d(uv) / d(error state); only the position and attitude blocks are non-zero.
     p_cam : numpy.ndarray (N, 3)
         The corners in the camera frame, m.

@@ -53,7 +53,11 @@ def test_tracks_through_latency_and_outage(outage_run):
     assert in_out[1] < 0.08  # 4 s without tags
     est = f.estimate()
     assert np.allclose(est.gyro_bias, sc.gyro_bias, atol=5e-4)
-    assert np.allclose(est.accel_bias, sc.accel_bias, atol=0.01)
+    # Bias and gain separate only over many attitudes: what must be right is the specific force
+    # the filter makes of a reading at the attitude it holds, (I + K) (reading - bias).
+    g_imu = est.T_world_imu.R.T @ np.array([0.0, 0.0, 9.80665])
+    f_est = (np.eye(3) + est.accel_gain) @ (g_imu + np.asarray(sc.accel_bias) - est.accel_bias)
+    assert np.allclose(f_est, g_imu, atol=0.01)
     st = f.status()
     assert st["state"] == "tracking" and st["reinit_count"] == 0
     assert st["counts"]["frames_too_old"] == 0
