@@ -24,8 +24,10 @@ def json_response(desc: str, schema: dict | None = None) -> dict:
 
 def operation(summary: str, *, tag: str, ok: dict | None = None, auth: bool = False,
               params: list | None = None, body: dict | None = None, codes: tuple[int, ...] = (),
-              op_id: str) -> dict:
-    responses: dict = {"200": ok or json_response("OK")}
+              op_id: str, status: int = 200) -> dict:
+    """One operation of a blueprint's ``OPENAPI_PATHS``: ``ok`` answered with ``status``, an Error
+    for each of ``codes`` (and 401 when it needs the token)."""
+    responses: dict = {str(status): ok or json_response("OK")}
     for c in codes:
         responses[str(c)] = ERROR
     if auth:

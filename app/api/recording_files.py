@@ -17,7 +17,7 @@ from flask import Blueprint, abort, current_app, jsonify, send_file
 
 from app.api import get_runtime
 from app.api.recordings import NAME_RE, recordings_dir
-from app.openapi import BEARER, ERROR
+from app.openapi import json_response, operation, path_param
 from app.recording_reports import ReportBusy, ReportJobs
 
 log = logging.getLogger(__name__)
@@ -123,34 +123,26 @@ def get_report_plot(name: str, plot: str):
     return send_file(p, mimetype="image/png", max_age=0)
 
 
-_OBJ = {"description": "OK", "content": {"application/json": {"schema": {"type": "object",
-                                                                        "additionalProperties": True}}}}
-_NAME = {"name": "name", "in": "path", "required": True, "schema": {"type": "string"},
-         "description": "file name, e.g. dive1.mcap"}
-_PLOT = {"name": "plot", "in": "path", "required": True, "schema": {"type": "string"},
-         "description": "a name from the report's plots, e.g. error.png"}
+_NAME = path_param("name", {"type": "string"}, "file name, e.g. dive1.mcap")
+_PLOT = path_param("plot", {"type": "string"}, "a name from the report's plots, e.g. error.png")
 
 # Picked up by app.openapi.build_document.
 OPENAPI_PATHS: dict = {
     "/api/v1/recordings/{name}": {
-        "delete": {"summary": "Delete a finished recording and its report", "operationId": "deleteRecording",
-                   "tags": ["recordings"], "security": BEARER, "parameters": [_NAME],
-                   "responses": {"200": _OBJ, **{str(c): ERROR for c in (400, 401, 404, 409, 503)}}},
+        "delete": operation("Delete a finished recording and its report", tag="recordings",
+                            op_id="deleteRecording", auth=True, params=[_NAME], codes=(400, 404, 409, 503)),
     },
     "/api/v1/recordings/{name}/report": {
-        "post": {"summary": "Make the replay report of a recording (background, one at a time)",
-                 "operationId": "startRecordingReport", "tags": ["recordings"], "security": BEARER,
-                 "parameters": [_NAME],
-                 "responses": {"202": {"description": "started", "content": _OBJ["content"]},
-                               **{str(c): ERROR for c in (400, 401, 404, 409, 503)}}},
-        "get": {"summary": "The replay report: state, the replay's summary, the plots",
-                "operationId": "getRecordingReport", "tags": ["recordings"], "parameters": [_NAME],
-                "responses": {"200": _OBJ, "400": ERROR, "404": ERROR}},
+        "post": operation("Make the replay report of a recording (background, one at a time)",
+                          tag="recordings", op_id="startRecordingReport", auth=True, params=[_NAME],
+                          status=202, ok=json_response("started"), codes=(400, 404, 409, 503)),
+        "get": operation("The replay report: state, the replay's summary, the plots", tag="recordings",
+                         op_id="getRecordingReport", params=[_NAME], codes=(400, 404)),
     },
     "/api/v1/recordings/{name}/report/{plot}": {
-        "get": {"summary": "One plot of the report", "operationId": "getRecordingReportPlot",
-                "tags": ["recordings"], "parameters": [_NAME, _PLOT],
-                "responses": {"200": {"description": "PNG", "content": {"image/png": {"schema": {
-                    "type": "string", "format": "binary"}}}}, "400": ERROR, "404": ERROR}},
+        "get": operation("One plot of the report", tag="recordings", op_id="getRecordingReportPlot",
+                         params=[_NAME, _PLOT], codes=(400, 404),
+                         ok={"description": "PNG", "content": {"image/png": {"schema": {
+                             "type": "string", "format": "binary"}}}}),
     },
 }

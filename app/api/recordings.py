@@ -16,7 +16,7 @@ from pathlib import Path
 from flask import Blueprint, abort, current_app, jsonify, request, send_file
 
 from app.api import InsufficientStorage, get_runtime, json_object
-from app.openapi import BEARER, ERROR
+from app.openapi import json_response, operation, path_param
 from app.recording_index import RecordingIndex
 
 log = logging.getLogger(__name__)
@@ -192,37 +192,31 @@ def download_recording(name: str):
                      conditional=True, max_age=0)
 
 
-_OBJ = {"description": "OK", "content": {"application/json": {"schema": {"type": "object",
-                                                                        "additionalProperties": True}}}}
-_NAME = {"name": "name", "in": "path", "required": True, "schema": {"type": "string"},
-         "description": "file name, e.g. dive1.mcap"}
+_NAME = path_param("name", {"type": "string"}, "file name, e.g. dive1.mcap")
+_BINARY = {"type": "string", "format": "binary"}
 
 # Picked up by app.openapi.build_document.
 OPENAPI_PATHS: dict = {
     "/api/v1/recordings": {
-        "post": {"summary": "Start recording to MCAP (name optional)", "operationId": "startRecording",
-                 "tags": ["recordings"], "security": BEARER,
-                 "requestBody": {"required": False, "content": {"application/json": {"schema": {
-                     "type": "object", "additionalProperties": False,
-                     "properties": {"name": {"type": "string", "pattern": NAME_RE.pattern}}}}}},
-                 "responses": {"201": {"description": "started", "content": _OBJ["content"]},
-                               **{str(c): ERROR for c in (400, 401, 403, 409, 415, 503, 507)}}},
-        "get": {"summary": "List recordings: name, size, duration, channels", "operationId": "listRecordings",
-                "tags": ["recordings"], "responses": {"200": _OBJ}},
+        "post": operation("Start recording to MCAP (name optional)", tag="recordings", op_id="startRecording",
+                          auth=True, status=201, ok=json_response("started"),
+                          body={"required": False, "content": {"application/json": {"schema": {
+                              "type": "object", "additionalProperties": False,
+                              "properties": {"name": {"type": "string", "pattern": NAME_RE.pattern}}}}}},
+                          codes=(400, 403, 409, 415, 503, 507)),
+        "get": operation("List recordings: name, size, duration, channels", tag="recordings",
+                         op_id="listRecordings"),
     },
     "/api/v1/recordings/current": {
-        "get": {"summary": "Status of the running recording", "operationId": "getCurrentRecording",
-                "tags": ["recordings"], "responses": {"200": _OBJ, "503": ERROR}},
-        "delete": {"summary": "Stop the running recording", "operationId": "stopRecording",
-                   "tags": ["recordings"], "security": BEARER,
-                   "responses": {"200": _OBJ, "401": ERROR, "409": ERROR, "503": ERROR}},
+        "get": operation("Status of the running recording", tag="recordings", op_id="getCurrentRecording",
+                         codes=(503,)),
+        "delete": operation("Stop the running recording", tag="recordings", op_id="stopRecording", auth=True,
+                            codes=(409, 503)),
     },
     "/api/v1/recordings/{name}": {
-        "get": {"summary": "Download a recording", "operationId": "downloadRecording", "tags": ["recordings"],
-                "parameters": [_NAME],
-                "responses": {"200": {"description": "the MCAP file",
-                                      "content": {"application/octet-stream": {"schema": {
-                                          "type": "string", "format": "binary"}}}},
-                              "400": ERROR, "404": ERROR}},
+        "get": operation("Download a recording", tag="recordings", op_id="downloadRecording", params=[_NAME],
+                         ok={"description": "the MCAP file",
+                             "content": {"application/octet-stream": {"schema": _BINARY}}},
+                         codes=(400, 404)),
     },
 }

@@ -155,13 +155,13 @@ OPENAPI_PATHS: dict = {
         tag="survey", op_id="getSurvey", ok=_STATE, codes=(503,))},
     "/api/v1/survey/start": {"post": operation(
         "Start a survey recording (one recording at a time)", tag="survey", op_id="startSurvey",
-        auth=True, ok=_STATE, body=_EMPTY, codes=(400, 409, 415, 503, 507))},
+        auth=True, ok=_STATE, body=_EMPTY, codes=(400, 409, 415, 503, 507), status=201)},
     "/api/v1/survey/stop": {"post": operation(
         "Stop the survey recording", tag="survey", op_id="stopSurvey", auth=True, ok=_STATE, body=_EMPTY,
         codes=(400, 409, 415, 503))},
     "/api/v1/survey/solve": {"post": operation(
         "Bundle-adjust the finished survey recording in the background", tag="survey",
-        op_id="solveSurvey", auth=True, ok=_STATE, codes=(400, 409, 415, 503),
+        op_id="solveSurvey", auth=True, ok=_STATE, codes=(400, 409, 415, 503), status=202,
         body={"required": False, "content": {"application/json": {"schema": {
             "type": "object", "additionalProperties": False,
             "properties": {"anchors": {"type": "array", "items": {"type": "integer"},
@@ -176,13 +176,3 @@ OPENAPI_PATHS: dict = {
         "Drop the survey result", tag="survey", op_id="discardSurvey", auth=True, ok=_STATE, body=_EMPTY,
         codes=(400, 409, 415, 503))},
 }
-
-
-def _status_code(path: str, code: str) -> None:
-    """Start answers 201 (created) and solve 202 (accepted, runs on): not operation()'s 200."""
-    responses = OPENAPI_PATHS[path]["post"]["responses"]
-    responses[code] = responses.pop("200")
-
-
-_status_code("/api/v1/survey/start", "201")
-_status_code("/api/v1/survey/solve", "202")
