@@ -4,9 +4,9 @@ family whose ids do not cover the map is refused with the tag named, another one
 from __future__ import annotations
 
 import pytest
-from dashboard_browser_fixtures import ARGS, chromium_or_skip  # noqa: E402
+from dashboard_browser_fixtures import ARGS, chromium_or_skip
 
-from tests.app.live_server import TOKEN, start_live_server  # noqa: E402
+from tests.app.live_server import TOKEN, start_live_server
 
 pytestmark = pytest.mark.browser
 

@@ -6,10 +6,10 @@ import threading
 
 import numpy as np
 import pytest
-from dashboard_browser_fixtures import ARGS, chromium_or_skip  # noqa: E402
+from dashboard_browser_fixtures import ARGS, chromium_or_skip
 
-from tests.app.live_server import stop_wsgi_server  # noqa: E402
-from tests.app.wizards.board_runtime import TRUE_CAMERA, BoardRuntime, quick_camera  # noqa: E402
+from tests.app.live_server import stop_wsgi_server
+from tests.app.wizards.board_runtime import TRUE_CAMERA, BoardRuntime, quick_camera
 
 pytestmark = pytest.mark.browser
 

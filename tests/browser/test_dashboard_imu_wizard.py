@@ -5,10 +5,10 @@ from __future__ import annotations
 import time
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
+from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
-from tests.app.live_server import TOKEN  # noqa: E402
-from tests.app.wizards.imu_motion import ScriptedMotion, start_emulated_server  # noqa: E402
+from tests.app.live_server import TOKEN
+from tests.app.wizards.imu_motion import ScriptedMotion, start_emulated_server
 
 pytestmark = pytest.mark.browser
 

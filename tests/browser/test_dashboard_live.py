@@ -5,9 +5,9 @@ from __future__ import annotations
 import time
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
+from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
-from tests.app.live_server import TOKEN, free_port, start_live_server  # noqa: E402
+from tests.app.live_server import TOKEN, free_port, start_live_server
 
 pytestmark = pytest.mark.browser
 

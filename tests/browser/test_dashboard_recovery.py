@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external  # noqa: E402
+from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
-from tests.app.live_server import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server  # noqa: E402
+from tests.app.live_server import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server
 
 pytestmark = pytest.mark.browser
 

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.drivers import replay_fixtures as fx  # noqa: E402
+from tests.drivers import replay_fixtures as fx
 
 TOKEN = "files-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

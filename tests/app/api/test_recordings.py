@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from tests.drivers import replay_fixtures as fx  # noqa: E402
+from tests.drivers import replay_fixtures as fx
 
 TOKEN = "api-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app.live_server import wait_for  # noqa: E402
+from tests.app.live_server import wait_for
 
 TOKEN = "survey-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

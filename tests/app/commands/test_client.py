@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main  # noqa: E402
+from app.cli import main
 
 TOKEN = "test-token-0123456789abcdef"
 

@@ -7,7 +7,7 @@ import pytest
 from app.doctor.bno055 import check_bno055
 from app.doctor.context import DoctorContext
 from app.doctor.result import Status
-from drivers.bno055 import emulator  # noqa: E402
+from drivers.bno055 import emulator
 from tests.app.doctor.trees import BOOT_FIXTURES, problems, run_json
 
 

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from app.cli import main  # noqa: E402
-from calibration_store.schema import Calibration  # noqa: E402
-from core.samples import Frame  # noqa: E402
-from drivers.recording.writer import Recorder  # noqa: E402
-from tests.drivers import replay_fixtures as fx  # noqa: E402
+from app.cli import main
+from calibration_store.schema import Calibration
+from core.samples import Frame
+from drivers.recording.writer import Recorder
+from tests.drivers import replay_fixtures as fx
 
 
 def _tag_image(tag_id: int, shift: int) -> np.ndarray:
