@@ -96,6 +96,18 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         If ``S`` (or ``P``) is not positive definite.
     """
     n, m = P.shape[0], H.shape[0]
+    known = np.diagonal(P) <= 0.0
+    if known.any():
+        # States held exactly (zero variance, e.g. switched-off gain states) take no correction;
+        # the information form needs a P it can invert, so update the others alone.
+        if np.any(P[known] != 0.0):
+            raise np.linalg.LinAlgError("P must be positive semi-definite")
+        idx = np.flatnonzero(~known)
+        sub = ekf_update(x[idx], P[np.ix_(idx, idx)], H[:, idx], r, R, R_inv)
+        x_new, P_new = x.copy(), np.zeros_like(P)
+        x_new[idx] = sub.x
+        P_new[np.ix_(idx, idx)] = sub.P
+        return EkfUpdate(x_new, P_new, r, sub.nis, sub.mahalanobis, H, P, R)
     diagonal = R_inv is None and m > _INFO_FORM_MIN_ROWS and _is_diagonal(R)
     if m > _INFO_FORM_MIN_ROWS and (diagonal or R_inv is not None):
         d = np.sqrt(np.diagonal(P))

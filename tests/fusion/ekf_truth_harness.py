@@ -97,6 +97,7 @@ class Scenario:
     motion_scale: float = 1.0
     seed: int = 0
     with_quat: bool = False
+    accel_gain_error: tuple | None = None  # M (3 x 3 nested): the reading is (I + M) f + bias
 
 
 def make_events(sc: Scenario, camera: CameraCalibration | None = None, tagmap: TagMap | None = None,
@@ -111,12 +112,13 @@ def make_events(sc: Scenario, camera: CameraCalibration | None = None, tagmap: T
     rng = np.random.default_rng(sc.seed)
     traj = Trajectory(sc.motion_scale)
     bg, ba = np.array(sc.gyro_bias), np.array(sc.accel_bias)
+    S = np.eye(3) + (np.array(sc.accel_gain_error, float) if sc.accel_gain_error is not None else 0.0)
     dt = 1.0 / sc.imu_hz
     imu = []
     for k in range(int(sc.duration_s * sc.imu_hz) + 1):
         t = k * dt
         gyro = traj.omega_imu(t) + bg + rng.normal(0, sc.gyro_noise / math.sqrt(dt), 3)
-        acc = traj.specific_force(t) + ba + rng.normal(0, sc.accel_noise / math.sqrt(dt), 3)
+        acc = S @ traj.specific_force(t) + ba + rng.normal(0, sc.accel_noise / math.sqrt(dt), 3)
         q = None
         if sc.with_quat:
             from core.geometry import rotmat_to_quat

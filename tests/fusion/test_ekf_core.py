@@ -201,3 +201,21 @@ def test_accel_bias_walks_as_the_imu_turns():
     turn = [propagate(x0, np.zeros((DIM, DIM)), g, np.array([0.0, 0.3, 0.4]), 0.01, n)[1] for n in (off, on)]
     d_ba = np.diag(turn[1][12:15, 12:15] - turn[0][12:15, 12:15])
     assert d_ba == pytest.approx(np.full(3, (0.005 * on.gravity) ** 2 * 0.5 * 0.01), rel=1e-9)
+
+
+@pytest.mark.parametrize("rows", [8, 48])  # the direct and the information form
+def test_update_holds_zero_variance_states(rows):
+    """States with zero variance (switched-off gain states) take no correction and keep zero
+    variance; the others get the update they would get without them."""
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(6, 6))
+    P_sub = A @ A.T + np.eye(6)
+    P = np.zeros((9, 9))
+    P[:6, :6] = P_sub
+    H = rng.normal(size=(rows, 9))
+    r, R = rng.normal(size=rows), np.eye(rows) * 0.5
+    full = ekf_update(np.zeros(9), P, H, r, R)
+    sub = ekf_update(np.zeros(6), P_sub, H[:, :6], r, R)
+    assert np.allclose(full.x[:6], sub.x) and np.all(full.x[6:] == 0.0)
+    assert np.allclose(full.P[:6, :6], sub.P) and np.all(full.P[6:] == 0.0)
+    assert full.nis == pytest.approx(sub.nis)

@@ -227,3 +227,25 @@ def test_a_single_tag_that_disagrees_with_the_prediction_does_not_reinitialise()
     assert f._good_fix(replace(one, T_world_cam=tp.T_world_cam), f._hist[-1])
     assert not f._good_fix(replace(one, T_world_cam=tp.T_world_cam), None)  # diverged: no lone tag
     assert f._good_fix(replace(one, tag_ids=(1, 2)), None)
+
+
+def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
+    """A BNO055's ~1 % scale-factor and cross-axis errors act on gravity as a bias that moves with
+    every turn. With the gain states the filter learns them while tags are in view and coasts
+    through an outage with a smaller error than without them, and stays consistent."""
+    M = ((0.015, -0.01, 0.008), (0.006, -0.012, 0.01), (-0.009, 0.011, 0.014))
+    sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=4, accel_gain_error=M,
+                  motion_scale=1.5)
+    events, _, cam, tm, ext = make_events(sc)
+    off = FilterOptions(pixel_sigma_px=0.5)
+    off = replace(off, noise=replace(off.noise, accel_gain_prior=0.0))
+    runs = {}
+    for name, opts in (("gains", FilterOptions(pixel_sigma_px=0.5)), ("no gains", off)):
+        f = PoseFilter(cam, tm, ext, opts)
+        res = run_filter(f, events)
+        runs[name] = (_errors(res, mask=lambda t: 18e9 <= t < 22e9), _errors(res, 1.0), f.estimate())
+    (out_on, whole_on, est), (out_off, _, est_off) = runs["gains"], runs["no gains"]
+    assert np.all(est_off.accel_gain == 0.0)  # a zero prior leaves the states inert
+    assert out_on[1] < 0.7 * out_off[1], (out_on, out_off)
+    assert 0.3 < whole_on[3] < 6.0  # position NEES
+    assert np.abs(est.accel_gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
