@@ -1,4 +1,5 @@
-"""Fixtures for the server tests: a real waitress server on a free port over the simulated rig."""
+"""A real waitress server on a free port over the simulated rig, for the server tests (the `live` fixture of
+tests/app/conftest.py is one per module; `start_live_server` for other set-ups)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A runtime-like object over the simulated board camera for the camera wizard tests (import explicitly)."""
+"""A runtime-like object over the simulated board camera for the camera wizard tests."""
 
 from __future__ import annotations
 
