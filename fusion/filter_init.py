@@ -1,0 +1,158 @@
+"""(Re)initialisation of the pose filter from a tag pose: the initial covariance and gravity alignment.
+
+The first good tag pose (several tags, or one unambiguous tag) starts the state; a diverged or
+lost state starts again from one (``_good_fix`` says which poses are good enough). Biases
+learnt before are kept unless the old state had run away.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+
+import numpy as np
+
+from core.geometry import skew
+from fusion.ekf import chi2_gate, ekf_update
+from fusion.filter_history import HistoryEntry
+from fusion.filter_types import FrameUpdate
+from fusion.propagate import readings_at
+from fusion.state import BA_SL, BG_SL, DIM, KA_SL, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
+
+log = logging.getLogger(__name__)
+
+
+class InitialisationMixin:
+    """The (re)initialisation of ``fusion.filter.PoseFilter``.
+
+    Sets the filter's ``_hist``/``_times`` (through ``ImuHistoryMixin``), ``_initialized``,
+    ``_converged``, the gate-failure counters, ``_last_accept_t`` and the reinit figures.
+    """
+
+    def _initialize(self, t: int, tag_pose, t_cam_ns: int, latency: float, reinit: bool,
+                    why: str = "") -> FrameUpdate:
+        o = self.options
+        prefix = "reinit_failed" if reinit else "not_initialized"
+        if tag_pose is None:
+            return FrameUpdate(t_cam_ns, False, f"{prefix}: no tag pose", latency_s=latency)
+        if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
+            return FrameUpdate(t_cam_ns, False, f"{prefix}: ambiguous single tag", n_tags=1,
+                               latency_s=latency)
+        if tag_pose.reproj_rms_px > o.init_max_reproj_px:
+            return FrameUpdate(t_cam_ns, False, f"{prefix}: reprojection {tag_pose.reproj_rms_px:.1f} px",
+                               n_tags=tag_pose.n_tags, latency_s=latency)
+        k = bisect.bisect_right(self._times, t) - 1
+        if k < 0 and self._hist:
+            return FrameUpdate(t_cam_ns, False, f"{prefix}: frame older than the IMU history",
+                               latency_s=latency)
+        T_world_imu = tag_pose.T_world_cam @ self._T_imu_cam.inverse()
+        old = self._hist[k].x if (reinit and k >= 0) else None
+        # keep what was learnt of the biases, unless the old state had run away
+        sane = (old is not None and old.is_finite() and np.all(np.abs(old.gyro_bias) < 0.1)
+                and np.all(np.abs(old.accel_bias) < 1.0))
+        sane = sane and bool(np.all(np.abs(old.accel_gain) < 0.1))
+        gb = old.gyro_bias if sane else None
+        ab = old.accel_bias if sane else None
+        ka = old.accel_gain if sane else None
+        x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka)
+        P = self._initial_covariance(x, tag_pose)
+        if o.init_gravity_align:
+            x, P = self._gravity_align(x, P, k)
+        # Drop everything up to the new entry: its states (if any) belong to the old estimate.
+        if k >= 0:
+            accel, gyro = readings_at(self._hist[k], self._next(k), t)
+            keep_from = k + 1
+        else:
+            accel = self._hist[0].accel if self._hist else np.array([0.0, 0.0, o.noise.gravity])
+            gyro = self._hist[0].gyro if self._hist else np.zeros(3)
+            keep_from = 0
+        e = HistoryEntry(t, accel, gyro, x, P, imu=not self._hist or self._hist[-1].t_ns == t)
+        self._hist = [e] + [h for h in self._hist[keep_from:] if h.t_ns > t]
+        for h in self._hist[1:]:
+            h.frame, h.q_att = None, None
+        self._times = [h.t_ns for h in self._hist]
+        self._repropagate(0)
+        self._initialized = True
+        self._converged = False
+        self._consecutive_fail = 0
+        self._first_fail_t = None
+        self._last_accept_t = t
+        self._counts["accepted"] += 1
+        if reinit:
+            self._reinit_count += 1
+            self._reinit_reason = why
+            log.warning("filter reinitialised from a %d-tag pose: %s", tag_pose.n_tags, why)
+        else:
+            log.info("filter initialised from a %d-tag pose", tag_pose.n_tags)
+        return FrameUpdate(t_cam_ns, True, "reinitialized" if reinit else "initialized", tag_pose.n_tags,
+                           4 * tag_pose.n_tags, float(tag_pose.reproj_rms_px), float("nan"), float("nan"),
+                           True, 0, latency, self._entry_estimate(e))
+
+    def _initial_covariance(self, x: NominalState, tag_pose) -> np.ndarray:
+        o = self.options
+        P = np.zeros((DIM, DIM))
+        R_ic = self._T_imu_cam.R
+        C = np.asarray(tag_pose.cov_cam, float) * max(o.pixel_sigma_px, 1.0) ** 2
+        C_th = R_ic @ C[:3, :3] @ R_ic.T  # dtheta_imu = R_imu_cam dtheta_cam
+        Jt = x.R_world_imu @ skew(self._T_imu_cam.t)
+        C_p = C[3:, 3:] + Jt @ C_th @ Jt.T
+        P[TH_SL, TH_SL] = C_th + np.eye(3) * math.radians(0.3) ** 2
+        P[P_SL, P_SL] = C_p + np.eye(3) * 0.005**2
+        P[V_SL, V_SL] = np.eye(3) * o.init_sigma_velocity**2
+        P[BG_SL, BG_SL] = np.eye(3) * o.noise.gyro_bias_prior**2
+        P[BA_SL, BA_SL] = np.eye(3) * o.noise.accel_bias_prior**2
+        P[KA_SL, KA_SL] = np.eye(9) * o.noise.accel_gain_prior**2
+        return 0.5 * (P + P.T)
+
+    def _gravity_align(self, x: NominalState, P: np.ndarray, k: int) -> tuple[NominalState, np.ndarray]:
+        """If the last 0.2 s of IMU samples are still, update attitude and accel bias with their mean."""
+        if k < 0:
+            return x, P
+        t_end = self._hist[k].t_ns
+        lo = bisect.bisect_left(self._times, t_end - 200_000_000)
+        win = self._hist[lo:k + 1]
+        if len(win) < 5:
+            return x, P
+        A = np.array([h.accel for h in win])
+        W = np.array([h.gyro for h in win])
+        g = self.options.noise.gravity
+        if abs(np.linalg.norm(A.mean(axis=0)) - g) > 0.2 or np.max(np.linalg.norm(W, axis=1)) > 0.05 \
+                or np.max(np.std(A, axis=0)) > 0.1:
+            return x, P
+        z = A.mean(axis=0)
+        g_imu = x.R_world_imu.T @ np.array([0.0, 0.0, g])
+        # The reading is (I + K)^-1 f + b, to first order f - K f + b.
+        H = np.zeros((3, DIM))
+        H[:, TH_SL] = skew(g_imu)
+        H[:, BA_SL] = np.eye(3)
+        H[:, KA_SL] = -np.kron(np.eye(3), g_imu[None, :])
+        # Residual motion of a hand-held or floating rig: 0.05 m/s^2 per axis.
+        R = np.eye(3) * (0.05**2 + self.options.noise.accel_noise_density**2 * 100.0 / len(win))
+        try:
+            res = ekf_update(np.zeros(DIM), P, H, z - (g_imu - x.accel_gain @ g_imu + x.accel_bias), R)
+        except np.linalg.LinAlgError:
+            return x, P
+        return inject(x, res.x), reset_covariance(res.P, res.x[TH_SL])
+
+
+    def _good_fix(self, tag_pose, e: HistoryEntry | None) -> bool:
+        """A tag pose good enough to reinitialise from: several tags, or one unambiguous tag that
+        agrees with the prediction at ``e`` (a state lost to its covariance agrees with anything;
+        without ``e``, a state that diverged, a single tag is never enough)."""
+        o = self.options
+        if tag_pose is None or tag_pose.reproj_rms_px > o.init_max_reproj_px:
+            return False
+        if tag_pose.n_tags > 1:
+            return True
+        if tag_pose.ambiguity > o.reinit_max_ambiguity or e is None or not e.x.is_finite():
+            return False
+        p_pred = e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t
+        d = tag_pose.T_world_cam.t - p_pred
+        C = e.P[P_SL, P_SL] + np.asarray(tag_pose.cov_cam, float)[3:, 3:] * max(o.pixel_sigma_px, 1.0) ** 2
+        try:
+            m2 = float(d @ np.linalg.solve(C, d))
+        except np.linalg.LinAlgError:
+            return False
+        return m2 <= chi2_gate(3, o.gate_probability)
+
