@@ -4,22 +4,21 @@ family whose ids do not cover the map is refused with the tag named, another one
 from __future__ import annotations
 
 import pytest
-from dashboard_browser_fixtures import ARGS, chromium_or_skip
 
 from tests.app.live_server import TOKEN, start_live_server
+from tests.browser.browser_helpers import ARGS
 
 pytestmark = pytest.mark.browser
 
 
-def test_family_selector(tmp_path):
+def test_family_selector(chromium, tmp_path):
     from playwright.sync_api import expect, sync_playwright
 
-    chromium_or_skip()
     live = start_live_server(tmp_path)
     try:
         n_tags = len(live.runtime.tagmap.tags)  # the tank's 35: ids 0..34
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium_or_skip(), args=ARGS)
+            browser = pw.chromium.launch(executable_path=chromium, args=ARGS)
             try:
                 page = browser.new_page()
                 page.add_init_script(f"localStorage.setItem('seapose.token', '{TOKEN}')")

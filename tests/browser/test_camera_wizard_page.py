@@ -6,10 +6,10 @@ import threading
 
 import numpy as np
 import pytest
-from dashboard_browser_fixtures import ARGS, chromium_or_skip
 
 from tests.app.live_server import stop_wsgi_server
 from tests.app.wizards.board_runtime import TRUE_CAMERA, BoardRuntime, quick_camera
+from tests.browser.browser_helpers import ARGS
 
 pytestmark = pytest.mark.browser
 
@@ -17,8 +17,7 @@ TOKEN = "camera-wizard-browser-token-0123456789"
 
 
 @pytest.fixture
-def server(tmp_path, port):
-    chromium_or_skip()
+def server(chromium, tmp_path, port):
     from app.server import create_app, create_wsgi_server
     from calibration_store.store import CalibrationStore
 
@@ -38,12 +37,12 @@ def server(tmp_path, port):
     stop_wsgi_server(srv, thread)
 
 
-def test_walk_the_wizard_page(server):
+def test_walk_the_wizard_page(chromium, server):
     from playwright.sync_api import expect, sync_playwright
 
     url, rt, store = server
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=chromium_or_skip(), args=ARGS)
+        browser = pw.chromium.launch(executable_path=chromium, args=ARGS)
         try:
             page = browser.new_page()
             page.add_init_script(f"localStorage.setItem('seapose.token', '{TOKEN}')")

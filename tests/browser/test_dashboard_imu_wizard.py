@@ -5,21 +5,20 @@ from __future__ import annotations
 import time
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN
 from tests.app.wizards.imu_motion import ScriptedMotion, start_emulated_server
+from tests.browser.browser_helpers import external
 
 pytestmark = pytest.mark.browser
 
 
-def test_wizard_page_walks_steps_and_saves(tmp_path):
-    chromium_or_skip()
+def test_wizard_page_walks_steps_and_saves(chromium, browser_page, tmp_path):
     msg = "() => document.getElementById('action-msg').textContent.startsWith('{}')"
     # a long still phase: the page must see the restarted script at its first step, "gyro"
     srv = start_emulated_server(tmp_path / "cfg", TOKEN, motion=ScriptedMotion(still_s=4.0))
     try:
-        with browser_page(tmp_path) as (page, seen):
+        with browser_page() as (page, seen):
             page.goto(srv.url + f"/static/imu_wizard.html#token={TOKEN}", wait_until="domcontentloaded")
             page.wait_for_selector("#steps li")
             # chromium's start-up on a loaded host can outlast the first faces: script from here

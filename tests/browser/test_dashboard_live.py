@@ -5,16 +5,15 @@ from __future__ import annotations
 import time
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN, free_port, start_live_server
+from tests.browser.browser_helpers import external
 
 pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    chromium_or_skip()
+def live(chromium, tmp_path_factory):
     from app.outputs.viz3d import Viz3D
 
     srv = start_live_server(tmp_path_factory.mktemp("cfg"))
@@ -25,8 +24,8 @@ def live(tmp_path_factory):
     srv.close()  # the runtime closes its outputs, the 3D view among them
 
 
-def test_dashboard_loads_offline_with_live_video_and_imu(live, tmp_path):
-    with browser_page(tmp_path) as (page, seen):
+def test_dashboard_loads_offline_with_live_video_and_imu(browser_page, live, tmp_path):
+    with browser_page() as (page, seen):
         page.goto(live.url + "/", wait_until="domcontentloaded")
         page.wait_for_function("() => window.seaposeStats && window.seaposeStats.imu >= 3")
         page.wait_for_function("() => { const i = document.getElementById('video');"
@@ -56,9 +55,9 @@ def with_3d(live):
     live.app.config["VISER_PORT"] = None
 
 
-def test_viser_iframe_connects_and_webgl_renders(with_3d, tmp_path):
+def test_viser_iframe_connects_and_webgl_renders(browser_page, with_3d, tmp_path):
     live = with_3d
-    with browser_page(tmp_path) as (page, seen):
+    with browser_page() as (page, seen):
         sockets: list[str] = []
         page.on("websocket", lambda ws: sockets.append(ws.url))
         page.goto(live.url + "/", wait_until="domcontentloaded")
@@ -90,8 +89,8 @@ def test_viser_iframe_connects_and_webgl_renders(with_3d, tmp_path):
         assert live.viz.updates > 10
 
 
-def test_token_flow_in_the_browser(live, tmp_path):
-    with browser_page(tmp_path) as (page, _seen):
+def test_token_flow_in_the_browser(browser_page, live, tmp_path):
+    with browser_page() as (page, _seen):
         page.goto(live.url + "/", wait_until="domcontentloaded")
         status = page.evaluate("""async () => (await fetch('/api/v1/auth/check', {method: 'POST'})).status""")
         assert status == 401
@@ -111,16 +110,16 @@ def test_token_flow_in_the_browser(live, tmp_path):
         assert page.locator("#token-btn").inner_text() == "Token set"
 
 
-def test_token_from_the_logged_url_is_kept(live, tmp_path):
-    with browser_page(tmp_path) as (page, _seen):
+def test_token_from_the_logged_url_is_kept(browser_page, live, tmp_path):
+    with browser_page() as (page, _seen):
         page.goto(live.url + f"/#token={TOKEN}", wait_until="domcontentloaded")
         page.wait_for_function("() => localStorage.getItem('seapose.token') !== null")
         assert "token" not in page.url
 
 
-def test_small_screen_shows_the_top_down_plot(with_3d, tmp_path):
+def test_small_screen_shows_the_top_down_plot(browser_page, with_3d, tmp_path):
     live = with_3d
-    with browser_page(tmp_path, viewport=(420, 900)) as (page, _seen):
+    with browser_page(viewport=(420, 900)) as (page, _seen):
         page.goto(live.url + "/", wait_until="domcontentloaded")
         page.wait_for_function("() => window.seaposeStats && window.seaposeStats.status >= 1")
         assert page.locator("#plot2d").is_visible()
@@ -131,13 +130,13 @@ def test_small_screen_shows_the_top_down_plot(with_3d, tmp_path):
         assert page.evaluate("document.getElementById('view3d').getAttribute('src')") in (None, "")
 
 
-def test_pose_changes_on_the_page_with_the_simulated_rig(tmp_path):
+def test_pose_changes_on_the_page_with_the_simulated_rig(browser_page, tmp_path):
     """With the simulator: the page's tag-based pose values change over time."""
     from drivers.sim.rig import SimRig
 
     srv = start_live_server(tmp_path / "cfg", rig=SimRig("bench", seed=0, realtime=True))
     try:
-        with browser_page(tmp_path) as (page, seen):
+        with browser_page() as (page, seen):
             page.goto(srv.url + "/", wait_until="domcontentloaded")
             page.wait_for_function("() => document.getElementById('t-x').textContent !== '–'", timeout=30000)
             x1 = [page.locator(f"#t-{k}").inner_text() for k in ("x", "y", "z", "yaw")]
@@ -150,7 +149,7 @@ def test_pose_changes_on_the_page_with_the_simulated_rig(tmp_path):
         srv.close()
 
 
-def test_calibration_page_upload_history_restore_and_tag_edit(live, tmp_path):
+def test_calibration_page_upload_history_restore_and_tag_edit(browser_page, live, tmp_path):
     import json
 
     from calibration_store.schema import Calibration
@@ -161,7 +160,7 @@ def test_calibration_page_upload_history_restore_and_tag_edit(live, tmp_path):
     upload.write_text(json.dumps(doc))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"schema": "seapose.calibration/1", "camera": {"K": [[-1, 0, 1]]}}))
-    with browser_page(tmp_path) as (page, seen):
+    with browser_page() as (page, seen):
         page.goto(live.url + f"/static/calibration.html#token={TOKEN}", wait_until="domcontentloaded")
         page.wait_for_function("() => document.getElementById('cam-f').textContent !== '–'")
         page.set_input_files("#upload", str(upload))

@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN, LiveServer, free_port, make_rig, stop_wsgi_server
+from tests.browser.browser_helpers import external
 
 pytestmark = pytest.mark.browser
 
@@ -39,12 +39,11 @@ def _close(srv: LiveServer) -> None:
     srv.runtime.stop()
 
 
-def test_pill_state_and_recovery_after_a_server_restart(tmp_path):
-    chromium_or_skip()
+def test_pill_state_and_recovery_after_a_server_restart(chromium, browser_page, tmp_path):
     port = free_port()
     srv = _serve(tmp_path, port)
     try:
-        with browser_page(tmp_path) as (page, seen):
+        with browser_page() as (page, seen):
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(srv.url + "/")
@@ -86,11 +85,10 @@ def test_pill_state_and_recovery_after_a_server_restart(tmp_path):
         _close(srv)
 
 
-def test_a_refused_video_stream_is_said_on_the_page(tmp_path):
-    chromium_or_skip()
+def test_a_refused_video_stream_is_said_on_the_page(chromium, browser_page, tmp_path):
     srv = _serve(tmp_path, free_port(), {"MAX_MJPEG_STREAMS": 0})
     try:
-        with browser_page(tmp_path) as (page, _):
+        with browser_page() as (page, _):
             page.goto(srv.url + "/")
             page.wait_for_function("document.getElementById('video-msg').textContent.includes('503')",
                                    timeout=30_000)
@@ -99,14 +97,13 @@ def test_a_refused_video_stream_is_said_on_the_page(tmp_path):
         _close(srv)
 
 
-def test_360_px_no_sideways_scroll_and_no_viser(tmp_path):
-    chromium_or_skip()
+def test_360_px_no_sideways_scroll_and_no_viser(chromium, browser_page, tmp_path):
     viser_port = free_port()  # nothing listens there: the page must not even try
     srv = _serve(tmp_path, free_port(), {"VISER_PORT": viser_port})
     try:
         pages = ["/", "/static/imu_wizard.html", "/static/camera_wizard.html", "/static/calibration.html",
                  "/static/recordings.html", "/static/survey.html"]
-        with browser_page(tmp_path, viewport=(360, 800)) as (page, seen):
+        with browser_page(viewport=(360, 800)) as (page, seen):
             for path in pages:
                 page.goto(srv.url + path)
                 page.wait_for_load_state("load")
@@ -123,11 +120,10 @@ def test_360_px_no_sideways_scroll_and_no_viser(tmp_path):
         _close(srv)
 
 
-def test_plot_keeps_its_trail_over_a_reload_and_its_zoom_ignores_outliers(tmp_path):
-    chromium_or_skip()
+def test_plot_keeps_its_trail_over_a_reload_and_its_zoom_ignores_outliers(chromium, browser_page, tmp_path):
     srv = _serve(tmp_path, free_port())
     try:
-        with browser_page(tmp_path) as (page, _):
+        with browser_page() as (page, _):
             page.goto(srv.url + "/")
             page.wait_for_function("window.seaposePlot && window.seaposePlot.tracks.tag.length >= 5",
                                    timeout=60_000)

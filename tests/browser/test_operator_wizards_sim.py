@@ -10,9 +10,9 @@ motions the page offers, then saves; the Calibration page puts the previous file
 from __future__ import annotations
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN, start_live_server
+from tests.browser.browser_helpers import external
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -27,8 +27,7 @@ MOVES = [("centre", "flat", "mid"), ("top-left", "flat", "mid"), ("top-right", "
 
 
 @pytest.fixture
-def sim_uart_server(tmp_path):
-    chromium_or_skip()
+def sim_uart_server(chromium, tmp_path):
     from drivers.sim_uart import SimUartRig
 
     cfg = tmp_path / "cfg"
@@ -47,13 +46,13 @@ def _samples(page) -> int:
     return int(page.locator("#n-samples").text_content() or 0)
 
 
-def test_camera_wizard_to_a_saved_calibration_then_back(sim_uart_server, tmp_path):
+def test_camera_wizard_to_a_saved_calibration_then_back(browser_page, sim_uart_server, tmp_path):
     from playwright.sync_api import expect
 
     srv = sim_uart_server
     before = srv.runtime.calibration.camera
     srv.runtime.store.save(srv.runtime.calibration)  # the rig's calibration.json before this session
-    with browser_page(tmp_path) as (page, seen):
+    with browser_page() as (page, seen):
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(srv.url + f"/static/camera_wizard.html#token={TOKEN}")
@@ -110,11 +109,11 @@ def test_camera_wizard_to_a_saved_calibration_then_back(sim_uart_server, tmp_pat
     assert srv.runtime.calibration.camera.fx == pytest.approx(before.fx)
 
 
-def test_imu_wizard_from_level_0_to_3_and_saved(sim_uart_server, tmp_path):
+def test_imu_wizard_from_level_0_to_3_and_saved(browser_page, sim_uart_server, tmp_path):
     from playwright.sync_api import expect
 
     srv = sim_uart_server
-    with browser_page(tmp_path) as (page, seen):
+    with browser_page() as (page, seen):
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         # no token in the page: the wizard is readable without one

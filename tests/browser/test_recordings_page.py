@@ -3,22 +3,21 @@
 from __future__ import annotations
 
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN, start_live_server
+from tests.browser.browser_helpers import external
 
 pytestmark = pytest.mark.browser
 
 
-def test_record_list_download_report_delete(tmp_path):
+def test_record_list_download_report_delete(chromium, browser_page, tmp_path):
     from playwright.sync_api import expect
 
-    chromium_or_skip()
     cfg = tmp_path / "cfg"
     cfg.mkdir()
     srv = start_live_server(cfg, extra={"RECORDINGS_DIR": str(cfg)})
     try:
-        with browser_page(tmp_path, viewport=(1280, 900)) as (page, seen):
+        with browser_page(viewport=(1280, 900)) as (page, seen):
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(srv.url + f"/static/recordings.html#token={TOKEN}")

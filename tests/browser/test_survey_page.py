@@ -5,19 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from dashboard_browser_fixtures import browser_page, chromium_or_skip, external
 
 from tests.app.live_server import TOKEN, make_rig, start_live_server
+from tests.browser.browser_helpers import external
 
 pytestmark = pytest.mark.browser
 
 
-def test_start_stop_solve_accept(tmp_path):
+def test_start_stop_solve_accept(chromium, browser_page, tmp_path):
     from playwright.sync_api import expect
 
     from calibration_store.store import TagMapStore
 
-    chromium_or_skip()
     cfg = tmp_path / "cfg"
     cfg.mkdir()
     srv = start_live_server(cfg, rig=make_rig("survey"), extra={"RECORDINGS_DIR": str(cfg)})
@@ -25,7 +24,7 @@ def test_start_stop_solve_accept(tmp_path):
     store.save(srv.runtime.tagmap)
     srv.app.extensions["seapose.tagmap_store"] = store  # as `seapose serve --source live` has it
     try:
-        with browser_page(tmp_path, viewport=(1280, 900)) as (page, seen):
+        with browser_page(viewport=(1280, 900)) as (page, seen):
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(srv.url + f"/static/survey.html#token={TOKEN}")

@@ -6,7 +6,6 @@ import contextlib
 import threading
 import time
 
-import bno055_fixtures as fx
 import numpy as np
 import pytest
 
@@ -14,6 +13,7 @@ from drivers.bno055 import registers as reg
 from drivers.bno055.driver import BNO055
 from drivers.bno055.errors import Bno055Error, CalibrationRejected, ChipReset
 from drivers.errors import BusOverRun, DeviceNotFound, ReplyTimeout, TransportError
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import time
 
-import bno055_fixtures as fx
 import numpy as np
 import pytest
 
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Chip
 from drivers.bno055.protocol import encode_read, encode_write
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -6,7 +6,6 @@ import contextlib
 import json
 import time
 
-import bno055_fixtures as fx
 import pytest
 
 from calibration_store.schema import Calibration, ImuCalibration
@@ -14,6 +13,7 @@ from calibration_store.store import CalibrationStore
 from core.samples import ImuSource
 from drivers.bno055 import registers as reg
 from drivers.bno055.live import LiveImuSource
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -6,13 +6,13 @@ import json
 import time
 from dataclasses import replace
 
-import bno055_fixtures as fx
 import pytest
 
 from calibration_store.schema import ImuCalibration
 from core.samples import ImuSource
 from drivers.bno055.reader_process import ImuReaderProcess
 from drivers.errors import DriverError
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(90)
 

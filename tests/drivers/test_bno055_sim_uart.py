@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-import bno055_fixtures as fx
 import numpy as np
 import pytest
 
@@ -12,6 +11,7 @@ from calibration_store.schema import Calibration, ImuCalibration, TagMap
 from core.samples import Frame, ImuSample
 from drivers.sim_uart import SimUartRig
 from drivers.sources import Rig
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(120)   # two child processes (emulator, reader) start on a busy host
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import struct
 import time
 
-import bno055_fixtures as fx
 import pytest
 
 from core.samples import ImuSample
@@ -13,6 +12,7 @@ from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
 from drivers.bno055.emulator import Bno055Emulator, Faults, sample_key
 from drivers.bno055.stamping import measure_stamping, stamping_errors
+from tests.drivers import bno055_fixtures as fx
 
 pytestmark = pytest.mark.timeout(90)
 

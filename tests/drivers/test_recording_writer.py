@@ -7,7 +7,6 @@ from collections import namedtuple
 
 import numpy as np
 import pytest
-import replay_fixtures as fx
 from mcap.reader import make_reader
 
 from calibration_store.schema import Calibration
@@ -15,6 +14,7 @@ from core.samples import ImuSample
 from drivers.recording import writer as recorder_mod
 from drivers.recording.replay import ReplayRig
 from drivers.recording.writer import Recorder, RecorderError
+from tests.drivers import replay_fixtures as fx
 
 
 def _imu(k: int) -> ImuSample:

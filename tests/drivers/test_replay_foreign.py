@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 import threading
 import time
 from pathlib import Path
@@ -12,13 +11,11 @@ import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
-sys.path.insert(0, str(Path(__file__).parent))
-import replay_fixtures as fx  # noqa: E402
-
-from calibration_store.schema import Calibration  # noqa: E402
-from core.samples import Frame, ImuSample  # noqa: E402
-from drivers.recording import format as rf  # noqa: E402
-from drivers.recording.replay import ReplayRig  # noqa: E402
+from calibration_store.schema import Calibration
+from core.samples import Frame, ImuSample
+from drivers.recording import format as rf
+from drivers.recording.replay import ReplayRig
+from tests.drivers import replay_fixtures as fx
 
 
 def _foreign(path: Path, *, chunked: bool, publish: bool, reverse_file_order: bool,

@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import replay_fixtures as fx  # noqa: E402
-
-from calibration_store.schema import Calibration  # noqa: E402
-from core.geometry import Pose  # noqa: E402
-from core.samples import Frame  # noqa: E402
-from drivers.recording import format as rf  # noqa: E402
-from drivers.recording.writer import Recorder  # noqa: E402
+from calibration_store.schema import Calibration
+from core.geometry import Pose
+from core.samples import Frame
+from drivers.recording import format as rf
+from drivers.recording.writer import Recorder
+from tests.drivers import replay_fixtures as fx
 
 
 @pytest.fixture(scope="module")

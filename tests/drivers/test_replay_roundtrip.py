@@ -3,19 +3,15 @@
 from __future__ import annotations
 
 import logging
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import replay_fixtures as fx  # noqa: E402
-
-from core.samples import Frame, ImuSample  # noqa: E402
-from drivers.recording.format import RecordingError  # noqa: E402
-from drivers.recording.reader import describe_recording  # noqa: E402
-from drivers.recording.replay import ReplayRig  # noqa: E402
+from core.samples import Frame, ImuSample
+from drivers.recording.format import RecordingError
+from drivers.recording.reader import describe_recording
+from drivers.recording.replay import ReplayRig
+from tests.drivers import replay_fixtures as fx
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 """Accuracy benchmark of the EKF on the simulated rig (not a unit test: minutes per run).
 
-Usage: .venv/bin/python tests/fusion/ekf_accuracy_run.py --scenario tank --seeds 0 1 2 --duration 60
+Usage, from the repo root:
+    .venv/bin/python -m tests.fusion.ekf_accuracy_run --scenario tank --seeds 0 1 2 --duration 60
 Prints one JSON line per run and a summary; the figures of issue 5's "Done when" list.
 """
 
@@ -12,16 +13,12 @@ import logging
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-from fusion import evaluation  # noqa: E402
-from fusion.filter import FilterOptions  # noqa: E402
-from fusion.pipeline import PipelineOptions, run_headless  # noqa: E402
+from fusion import evaluation
+from fusion.filter import FilterOptions
+from fusion.pipeline import PipelineOptions, run_headless
 
 
 def one_run(scenario: str, seed: int, duration: float, fopts: FilterOptions, report: str | None) -> dict:

@@ -1,7 +1,8 @@
 """Extrinsics benchmark on the simulated rig (not a unit test): a recording whose calibration.json has a
 T_imu_cam rotation 10 degrees off the true mount, then `seapose calibrate extrinsics` on it.
 
-Usage: .venv/bin/python tests/fusion/extrinsics_sim_run.py --seed 0 --offset 0.02 --out /tmp/ext.mcap
+Usage, from the repo root:
+    .venv/bin/python -m tests.fusion.extrinsics_sim_run --seed 0 --offset 0.02 --out /tmp/ext.mcap
 """
 
 from __future__ import annotations
@@ -15,14 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
+from app.commands.simulate import write_sim_events
+from calibration_store.schema import Calibration, Extrinsics
+from core.geometry import Pose, log_so3, rpy_to_rotmat
+from drivers.recording.writer import Recorder
+from drivers.sim.rig import SimRig
 
-from app.commands.simulate import write_sim_events  # noqa: E402
-from calibration_store.schema import Calibration, Extrinsics  # noqa: E402
-from core.geometry import Pose, log_so3, rpy_to_rotmat  # noqa: E402
-from drivers.recording.writer import Recorder  # noqa: E402
-from drivers.sim.rig import SimRig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def main() -> int:

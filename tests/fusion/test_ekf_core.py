@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,9 +15,7 @@ from fusion.noise import ImuNoise
 from fusion.propagate import propagate
 from fusion.state import DIM, NominalState, difference, inject
 from fusion.update_tags import predict_corners, tag_pose_update
-
-sys.path.insert(0, str(Path(__file__).parent))
-from ekf_truth_harness import G, Trajectory, wall_tagmap  # noqa: E402
+from tests.fusion.ekf_truth_harness import G, Trajectory, wall_tagmap
 
 
 def _random_spd(rng, n):

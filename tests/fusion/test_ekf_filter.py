@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +12,7 @@ import pytest
 from core.geometry import Pose, rotation_angle
 from fusion.filter import FilterOptions, PoseFilter
 from fusion.tag_pose import TagPoseResult
-
-sys.path.insert(0, str(Path(__file__).parent))
-from ekf_truth_harness import Sample, Scenario, make_events, run_filter  # noqa: E402
+from tests.fusion.ekf_truth_harness import Sample, Scenario, make_events, run_filter
 
 
 def _errors(results, t_from_s: float = 0.0, mask=None):

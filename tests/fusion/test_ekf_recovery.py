@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from fusion.filter import FilterOptions, PoseFilter
-
-sys.path.insert(0, str(Path(__file__).parent))
-from ekf_truth_harness import Scenario, make_events  # noqa: E402
+from tests.fusion.ekf_truth_harness import Scenario, make_events
 
 
 def test_long_imu_gap_reinitialises_at_the_next_fix():

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from core.geometry import rotation_angle
-from drivers.sim import rig as sim_rig  # noqa: E402
+from drivers.sim import rig as sim_rig
 from fusion.detect import DetectorOptions, TagDetector
 from fusion.filter import FilterOptions, PoseFilter
 from fusion.tag_pose import estimate_camera_pose

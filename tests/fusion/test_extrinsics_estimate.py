@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +10,7 @@ import pytest
 from calibration_store.schema import Extrinsics
 from core.geometry import exp_so3, log_so3, rpy_to_rotmat
 from fusion.extrinsics import ExtrinsicsError, camera_rates, estimate_extrinsics
-
-sys.path.insert(0, str(Path(__file__).parent))
-from ekf_truth_harness import Trajectory  # noqa: E402
+from tests.fusion.ekf_truth_harness import Trajectory
 
 
 def _series(R_imu_cam, offset_s, seed=0, duration_s=40.0, att_noise_deg=0.1):

@@ -3,9 +3,6 @@ reckoner, and per-tag gating with one bad tag among good ones."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from core.geometry import Pose
@@ -13,9 +10,7 @@ from fusion.dead_reckoning import DeadReckoner
 from fusion.filter import FilterOptions, PoseFilter
 from fusion.state import DIM, NominalState
 from fusion.update_tags import CornerNoise, corner_observations, tag_corner_update
-
-sys.path.insert(0, str(Path(__file__).parent))
-from ekf_truth_harness import Sample, Scenario, make_events, run_filter  # noqa: E402
+from tests.fusion.ekf_truth_harness import Sample, Scenario, make_events, run_filter
 
 G = 9.80665
 

@@ -1,13 +1,15 @@
-"""Headless Debian chromium through Playwright for the dashboard tests (skipped when chromium is absent)."""
+"""Helpers of the browser tests: chromium's path and flags, a Playwright page on it, off-machine requests.
+
+The fixtures built on them (``chromium``, ``browser_page``) are in ``tests/browser/conftest.py``.
+"""
 
 from __future__ import annotations
 
 import os
 import shutil
 from contextlib import contextmanager
+from pathlib import Path
 from urllib.parse import urlparse
-
-import pytest
 
 CHROMIUM = os.environ.get("SEAPOSE_CHROMIUM", "/usr/bin/chromium")
 ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -15,19 +17,16 @@ ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--
         "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
-def chromium_or_skip() -> str:
-    path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
-    if not path:
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    return path
+def chromium_path() -> str | None:
+    """Debian's chromium (``$SEAPOSE_CHROMIUM`` or on the PATH), or None."""
+    return CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
 
 
 @contextmanager
-def browser_page(tmp_path, *, viewport=(1280, 900)):
+def open_page(exe: str, tmp_path: Path, *, viewport=(1280, 900)):
     """A fresh persistent context (temp --user-data-dir) and one page; yields (page, requests list)."""
     from playwright.sync_api import sync_playwright
 
-    exe = chromium_or_skip()
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             str(tmp_path / "chromium-profile"), executable_path=exe, headless=True, args=ARGS,
