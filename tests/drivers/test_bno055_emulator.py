@@ -40,51 +40,51 @@ def to_mode(port, mode: int, emu=None) -> None:
         fx.skip(emu, 0.03)
 
 
-def test_identity_registers():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
-        ids = rd(p, reg.CHIP_ID, 7)
-        assert ids[:4] == bytes((0xA0, 0xFB, 0x32, 0x0F))
-        assert int.from_bytes(ids[4:6], "little") == 0x0311
-        assert rd(p, reg.OPR_MODE, 1) == bytes([reg.MODE_CONFIG])
-        assert rd(p, reg.UNIT_SEL, 1) == bytes([0x80])
-        assert rd(p, reg.AXIS_MAP_CONFIG, 2) == bytes((0x24, 0x00))
-        assert rd(p, reg.ST_RESULT, 1) == bytes([0x0F])
+def test_identity_registers(chip_port):
+    p = chip_port
+    ids = rd(p, reg.CHIP_ID, 7)
+    assert ids[:4] == bytes((0xA0, 0xFB, 0x32, 0x0F))
+    assert int.from_bytes(ids[4:6], "little") == 0x0311
+    assert rd(p, reg.OPR_MODE, 1) == bytes([reg.MODE_CONFIG])
+    assert rd(p, reg.UNIT_SEL, 1) == bytes([0x80])
+    assert rd(p, reg.AXIS_MAP_CONFIG, 2) == bytes((0x24, 0x00))
+    assert rd(p, reg.ST_RESULT, 1) == bytes([0x0F])
 
 
-def test_length_and_address_status_codes():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
-        assert len(rd(p, 0x00, 128)) == 128                                     # 128 is allowed
-        assert fx.xfer(p, bytes((0xAA, 0x01, 0x00, 129)), 2) == status(0x08)   # MAX_LENGTH_ERROR
-        assert fx.xfer(p, bytes((0xAA, 0x01, 0x00, 0)), 2) == status(0x09)     # MIN_LENGTH_ERROR
-        assert fx.xfer(p, bytes((0xAA, 0x01, 0x7F, 2)), 2) == status(0x04)     # past 0x7F
-        assert fx.xfer(p, bytes((0xAA, 0x00, 0x7F, 2, 1, 2)), 2) == status(0x04)
+def test_length_and_address_status_codes(chip_port):
+    p = chip_port
+    assert len(rd(p, 0x00, 128)) == 128                                     # 128 is allowed
+    assert fx.xfer(p, bytes((0xAA, 0x01, 0x00, 129)), 2) == status(0x08)   # MAX_LENGTH_ERROR
+    assert fx.xfer(p, bytes((0xAA, 0x01, 0x00, 0)), 2) == status(0x09)     # MIN_LENGTH_ERROR
+    assert fx.xfer(p, bytes((0xAA, 0x01, 0x7F, 2)), 2) == status(0x04)     # past 0x7F
+    assert fx.xfer(p, bytes((0xAA, 0x00, 0x7F, 2, 1, 2)), 2) == status(0x04)
 
 
-def test_wrong_start_byte_and_character_timeout():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
-        assert fx.xfer(p, b"\x55", 2) == status(0x06)                          # WRONG_START_BYTE
-        p.reset_input_buffer()
-        p.write(b"\xAA\x01")                  # half a frame, then silence > 30 ms
-        time.sleep(0.06)
-        assert p.read(2) == status(0x0A)                                      # RECEIVE_CHARACTER_TIMEOUT
-        p.write(b"\x00\x01")                  # the rest, too late: the chip starts over
-        assert p.read(4) == status(0x06) * 2
-        assert rd(p, reg.CHIP_ID, 1) == b"\xA0"                               # and then works
+def test_wrong_start_byte_and_character_timeout(chip_port):
+    p = chip_port
+    assert fx.xfer(p, b"\x55", 2) == status(0x06)                          # WRONG_START_BYTE
+    p.reset_input_buffer()
+    p.write(b"\xAA\x01")                  # half a frame, then silence > 30 ms
+    time.sleep(0.06)
+    assert p.read(2) == status(0x0A)                                      # RECEIVE_CHARACTER_TIMEOUT
+    p.write(b"\x00\x01")                  # the rest, too late: the chip starts over
+    assert p.read(4) == status(0x06) * 2
+    assert rd(p, reg.CHIP_ID, 1) == b"\xA0"                               # and then works
 
 
-def test_write_rules_config_only_and_read_only():
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
-        assert wr(p, reg.CHIP_ID, b"\x00") == status(0x03)                    # read-only: WRITE_FAIL
-        offs = fx.profile(1)
-        assert wr(p, reg.ACC_OFFSET_X_LSB, offs) == OK                        # CONFIG: allowed
-        assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == offs
-        to_mode(p, reg.MODE_NDOF)
-        assert wr(p, reg.ACC_OFFSET_X_LSB, bytes(22)) == status(0x05)         # REGMAP_WRITE_DISABLED
-        assert wr(p, reg.UNIT_SEL, b"\x00") == status(0x05)
-        assert wr(p, reg.AXIS_MAP_CONFIG, b"\x21") == status(0x05)
-        assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == offs                        # unchanged, readable
-        to_mode(p, reg.MODE_CONFIG)                                           # OPR_MODE: any mode
-        assert rd(p, reg.OPR_MODE, 1) == b"\x00"
+def test_write_rules_config_only_and_read_only(chip_port):
+    p = chip_port
+    assert wr(p, reg.CHIP_ID, b"\x00") == status(0x03)                    # read-only: WRITE_FAIL
+    offs = fx.profile(1)
+    assert wr(p, reg.ACC_OFFSET_X_LSB, offs) == OK                        # CONFIG: allowed
+    assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == offs
+    to_mode(p, reg.MODE_NDOF)
+    assert wr(p, reg.ACC_OFFSET_X_LSB, bytes(22)) == status(0x05)         # REGMAP_WRITE_DISABLED
+    assert wr(p, reg.UNIT_SEL, b"\x00") == status(0x05)
+    assert wr(p, reg.AXIS_MAP_CONFIG, b"\x21") == status(0x05)
+    assert rd(p, reg.ACC_OFFSET_X_LSB, 22) == offs                        # unchanged, readable
+    to_mode(p, reg.MODE_CONFIG)                                           # OPR_MODE: any mode
+    assert rd(p, reg.OPR_MODE, 1) == b"\x00"
 
 
 def test_config_mode_zeroes_outputs_and_fusion_fills_them():
@@ -249,17 +249,17 @@ def test_receiver_overruns_on_long_bursts_when_asked():
         assert rd(p, reg.CHIP_ID, 1) == b"\xA0"                               # 4 bytes: fine
 
 
-def test_calibration_values_out_of_range_are_not_stored():
+def test_calibration_values_out_of_range_are_not_stored(chip_port):
     # the Bosch forum case: MAG_OFFSET_Z 0x218C (8588 > 6400) does not stick, the rest does
-    with fx.emulator() as emu, fx.raw_port(emu) as p:
-        good = fx.profile(7)
-        assert wr(p, reg.ACC_OFFSET_X_LSB, good) == OK
-        bad = bytearray(good)
-        bad[10:12] = (0x8C, 0x21)
-        bad[0:2] = (0x10, 0x00)
-        assert wr(p, reg.ACC_OFFSET_X_LSB, bytes(bad)) == OK
-        back = rd(p, reg.ACC_OFFSET_X_LSB, 22)
-        assert back[10:12] == good[10:12] and back[0:2] == b"\x10\x00"
+    p = chip_port
+    good = fx.profile(7)
+    assert wr(p, reg.ACC_OFFSET_X_LSB, good) == OK
+    bad = bytearray(good)
+    bad[10:12] = (0x8C, 0x21)
+    bad[0:2] = (0x10, 0x00)
+    assert wr(p, reg.ACC_OFFSET_X_LSB, bytes(bad)) == OK
+    back = rd(p, reg.ACC_OFFSET_X_LSB, 22)
+    assert back[10:12] == good[10:12] and back[0:2] == b"\x10\x00"
 
 
 def test_the_chip_model_alone_keeps_the_datasheet_times_on_its_clock():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-import serial
 
 from drivers.bno055 import protocol
 from drivers.bno055 import registers as reg
@@ -73,8 +72,8 @@ def test_chunked_send_writes_the_same_bytes():
     assert bytes(p.written) == frame
 
 
-def test_loop_url_carries_the_exact_frame():
-    port = serial.serial_for_url("loop://", timeout=0.05)
+def test_loop_url_carries_the_exact_frame(fake_serial):
+    port = fake_serial
     frame = protocol.encode_read(reg.BURST_START, reg.BURST_LEN)
     protocol.send(port, frame)
     assert port.read(4) == frame
@@ -82,7 +81,6 @@ def test_loop_url_carries_the_exact_frame():
     protocol.send(port, frame)
     with pytest.raises(FramingError):
         protocol.receive_read(port, reg.BURST_LEN)
-    port.close()
 
 
 def test_error_types_name_register_and_status():
