@@ -5,6 +5,10 @@ frame, which reaches it up to ~35 ms after the IMU samples of its exposure, is a
 own time and the later samples are re-propagated. It initialises from the first good tag
 pose (multi-tag, or one unambiguous tag) plus gravity alignment, propagates through outages,
 gates every frame (chi-square) and reinitialises when innovations keep failing the gate.
+
+The parts, each a job: ``filter_types`` (options and results), ``filter_history`` (the history
+and re-propagation), ``filter_init`` ((re)initialisation) and ``filter_status`` (the state
+machine and status); every name still imports from here.
 """
 
 from __future__ import annotations
