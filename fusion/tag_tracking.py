@@ -14,6 +14,17 @@ back anywhere), and every ``full_every`` frames regardless, so a prediction that
 way the covariance does not show is caught. A predicted tag missing from its region sends the
 same frame to a whole-frame search, unless the last whole-frame search did not find it either
 (a tag too oblique or too far to detect must not make every frame cost twice).
+
+A region's cost is its tag's, not its pixels' (the segmentation of the tag's own cells, some
+2 ms a region at full resolution on this host, 0.4 ms on a flat crop), so a region whose tag
+is predicted large (``large_tag_px`` on its shortest side) is searched at ``large_tag_decimate``
+with the library's edge refinement on the full-resolution image: on the tank recording
+(`seapose bench --only detect`, regions around the true pose) that halves the region's cost and
+leaves the corners within 0.07 px RMS of the truth (0.06 at full resolution). Murky water is
+different: a faint tag that full resolution finds is often lost decimated. So a region whose
+tag the decimated search misses is searched again at full resolution in the same frame, and
+that tag keeps full-resolution regions for ``full_res_hold_frames`` frames: detection finds
+what full resolution finds, at the decimated cost where the water allows it.
 """
 
 from __future__ import annotations
@@ -56,6 +67,13 @@ class TrackingOptions:
         Regions covering more than this fraction of the frame: search the whole frame instead.
     region_decimate : float
         ``quad_decimate`` of the region searches (1.0: full resolution).
+    large_tag_px : float
+        A tag predicted at least this long on its shortest side, px, is searched ...
+    large_tag_decimate : float
+        ... at this ``quad_decimate`` (no larger than ``region_decimate``: every region at
+        ``region_decimate``); if that misses it, again at ``region_decimate``.
+    full_res_hold_frames : int
+        A tag the decimated search missed is searched at ``region_decimate`` for this many frames.
     enhance : bool
         Search a predicted tag's region again, contrast-stretched (CLAHE), when it is missing.
     """
@@ -69,6 +87,9 @@ class TrackingOptions:
     sigma_margin: float = 3.0
     max_area_frac: float = 0.5
     region_decimate: float = 1.0
+    large_tag_px: float = 32.0
+    large_tag_decimate: float = 2.0
+    full_res_hold_frames: int = 30
     enhance: bool = True
 
     def __post_init__(self) -> None:
@@ -76,9 +97,11 @@ class TrackingOptions:
             raise ValueError(f"TrackingOptions.full_every must be >= 1, got {self.full_every}")
         if not (self.max_sigma_m > 0 and self.max_sigma_rad > 0 and self.margin_frac >= 0
                 and self.sigma_margin >= 0 and self.margin_px >= 0 and 0 < self.max_area_frac <= 1
-                and self.region_decimate >= 1):
-            raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad > 0, margins >= 0, "
-                             "0 < max_area_frac <= 1, region_decimate >= 1")
+                and self.region_decimate >= 1 and self.large_tag_decimate >= 1 and self.large_tag_px > 0
+                and self.full_res_hold_frames >= 0):
+            raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad, large_tag_px > 0, margins >= 0, "
+                             "0 < max_area_frac <= 1, region_decimate, large_tag_decimate >= 1, "
+                             "full_res_hold_frames >= 0")
 
 
 @dataclass
@@ -89,11 +112,14 @@ class TrackingStats:
     researched: int = 0  # frames searched whole after their regions missed a predicted tag
     enhanced: int = 0  # regions searched again contrast-stretched
     recovered: int = 0  # tags found by that second search
+    decimated: int = 0  # regions searched at large_tag_decimate
+    retried: int = 0  # ... of which searched again at region_decimate (their tag missed)
 
     def to_dict(self) -> dict:
         return {"frames": self.frames, "full_frames": self.full, "regions": self.regions,
                 "researched_frames": self.researched, "enhanced_regions": self.enhanced,
-                "recovered_tags": self.recovered}
+                "recovered_tags": self.recovered, "decimated_regions": self.decimated,
+                "retried_regions": self.retried}
 
 
 class TrackingDetector:
@@ -119,6 +145,12 @@ class TrackingDetector:
         same = options.quad_decimate == self.tracking.region_decimate
         self.region_detector = (self.detector if same else
                                 TagDetector(replace(options, quad_decimate=self.tracking.region_decimate)))
+        t = self.tracking
+        self.large_detector: TagDetector | None = None  # None: every region at region_decimate
+        if t.large_tag_decimate > t.region_decimate:
+            self.large_detector = (self.detector if options.quad_decimate == t.large_tag_decimate else
+                                   TagDetector(replace(options, quad_decimate=t.large_tag_decimate)))
+        self._full_res_until: dict[int, int] = {}  # tag id -> frame count up to which it is not decimated
         self._clahe = cv2.createCLAHE(clipLimit=4.0, tileGridSize=(2, 2))
         self.camera = camera
         self._ids = np.array([t.id for t in tagmap.tags], dtype=int)
@@ -144,8 +176,8 @@ class TrackingDetector:
         reliable = (predicted is not None and sigma_position_m < t.max_sigma_m
                     and sigma_attitude_rad < t.max_sigma_rad)
         if reliable and predicted[0] and self._since_full + 1 < t.full_every:
-            ids, boxes = predicted
-            found = self._search_regions(gray, ids, boxes)
+            ids, boxes, sides = predicted
+            found = self._search_regions(gray, ids, boxes, sides)
             # Nothing found where tags were predicted (unless the whole frame did not show them
             # either): the prediction may be off, search this frame whole rather than lose it. A
             # tag missing beside found ones is too faint or too far; the found ones confirm the
@@ -162,11 +194,25 @@ class TrackingDetector:
         self._unseen = set(predicted[0]) - {d.id for d in dets} if reliable else set()
         return dets
 
-    def _search_regions(self, gray: np.ndarray, ids: list[int], boxes) -> dict[int, Detection]:
+    def _search_regions(self, gray: np.ndarray, ids: list[int], boxes, sides: list[float]
+                        ) -> dict[int, Detection]:
         found: dict[int, Detection] = {}
-        for x0, y0, x1, y1 in boxes:
+        n = self.stats.frames
+        large = self.large_detector
+        for tag_id, (x0, y0, x1, y1), side in zip(ids, boxes, sides, strict=True):
             self.stats.regions += 1
-            _keep_best(found, self.region_detector.detect(gray[y0:y1, x0:x1], offset=(x0, y0)))
+            crop = gray[y0:y1, x0:x1]
+            if (large is not None and side >= self.tracking.large_tag_px
+                    and self._full_res_until.get(tag_id, 0) < n):
+                self.stats.decimated += 1
+                dets = large.detect(crop, offset=(x0, y0))
+                if any(d.id == tag_id for d in dets):
+                    _keep_best(found, dets)
+                    continue
+                # missed decimated (faint, blurred): full resolution now and for a while
+                self.stats.retried += 1
+                self._full_res_until[tag_id] = n + self.tracking.full_res_hold_frames
+            _keep_best(found, self.region_detector.detect(crop, offset=(x0, y0)))
         if self.tracking.enhance:
             for tag_id, (x0, y0, x1, y1) in zip(ids, boxes, strict=True):
                 if tag_id in found:
@@ -179,9 +225,10 @@ class TrackingDetector:
         return found
 
     def _predict(self, shape, T_world_cam: Pose, sigma_position_m: float, sigma_attitude_rad: float
-                 ) -> tuple[list[int], list[tuple[int, int, int, int]]] | None:
-        """(ids, boxes): one box (x0, y0, x1, y1) per mapped tag predicted wholly in view, or None
-        when the regions would cost more than the whole frame. No id (nothing predicted in view:
+                 ) -> tuple[list[int], list[tuple[int, int, int, int]], list[float]] | None:
+        """(ids, boxes, sides): one box (x0, y0, x1, y1) and the shortest predicted side, px, per
+        mapped tag predicted wholly in view, or None when the regions would cost more than the
+        whole frame. No id (nothing predicted in view:
         an outage, a tag may come back anywhere) also means a whole-frame search. Boxes may overlap
         (a tag found twice is kept once): merging them into their union was measured to search
         half the frame on the tank run."""
@@ -191,7 +238,7 @@ class TrackingDetector:
         p_cam = T_cam_world.apply(self._corners).reshape(-1, 4, 3)
         in_front = np.all(p_cam[:, :, 2] > 0.05, axis=1)
         if not np.any(in_front):
-            return [], []
+            return [], [], []
         ids = self._ids[in_front]
         depth = p_cam[in_front, :, 2].min(axis=1)
         corners = self._corners.reshape(-1, 4, 3)[in_front].reshape(-1, 3)
@@ -203,8 +250,9 @@ class TrackingDetector:
         # A tag cut by the frame's edge would be dropped by the detector: no region for it.
         inside = np.all(lo >= b, axis=1) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
         if not np.any(inside):
-            return [], []
-        ids, lo, hi, depth = ids[inside], lo[inside], hi[inside], depth[inside]
+            return [], [], []
+        ids, lo, hi, depth, uv = ids[inside], lo[inside], hi[inside], depth[inside], uv[inside]
+        sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).min(axis=1)
         f = float(max(self.camera.K[0, 0], self.camera.K[1, 1]))
         sigma_px = f * (sigma_attitude_rad + sigma_position_m / depth)
         m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1) + t.sigma_margin * sigma_px)[:, None]
@@ -213,7 +261,7 @@ class TrackingDetector:
         if np.prod(x1y1 - x0y0, axis=1).sum() > t.max_area_frac * w * h:
             return None
         return ids.tolist(), [(x0, y0, x1, y1) for (x0, y0), (x1, y1) in zip(x0y0.tolist(), x1y1.tolist(),
-                                                                             strict=True)]
+                                                                             strict=True)], sides.tolist()
 
 
 def _keep_best(found: dict[int, Detection], dets: list[Detection]) -> None:

@@ -117,7 +117,7 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
     f = frames[0]
     track = TrackingDetector(DetectorOptions(quad_decimate=3.0), rig.tagmap, rig.calibration.camera,
                              TrackingOptions(full_every=10**6))
-    ids, boxes = track._predict(f.gray.shape, f.T_world_cam_true, 0.001, 0.0)
+    ids, boxes, _ = track._predict(f.gray.shape, f.T_world_cam_true, 0.001, 0.0)
     assert len(ids) >= 2
     calls = iter(range(100, 200))
     c = np.array([[10.0, 10.0], [20.0, 10.0], [20.0, 20.0], [10.0, 20.0]])
@@ -130,7 +130,7 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
                 return []  # the whole-frame search
             return [Detection(next(calls), c, c.mean(axis=0), 0, 100.0)]
 
-    track.detector = track.region_detector = _OtherIds()
+    track.detector = track.region_detector = track.large_detector = _OtherIds()
     track.detect(f.gray, f.T_world_cam_true, 0.001)
     assert track.stats.researched == 1 and track.stats.full == 1
 
