@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -98,6 +99,23 @@ def child_replay(rec: Path) -> dict:
     out = _result(c1 - c0, w1 - w0, s["frames"], s["imu_samples"], _by_name(th0, th1, names))
     out["accuracy_fused_rmse_m"] = (s.get("accuracy") or {}).get("fused", {}).get("position_rmse_m")
     return out
+
+
+PROBE_ITERATIONS = 1_000_000
+
+
+def host_probe() -> float:
+    """CPU milliseconds of a fixed pure-Python loop (``PROBE_ITERATIONS`` additions) in this process.
+
+    On a shared virtual machine CPU time itself stretches with the host's load (the same replay
+    measured 5.8 ms a frame quiet and 22 ms at load 7 on this 2-core host): a run's probe says
+    how fast the host was, so figures measured at different loads can be read against each other.
+    """
+    t0 = time.process_time()
+    total = 0
+    for i in range(PROBE_ITERATIONS):
+        total += i
+    return (time.process_time() - t0) * 1e3
 
 
 def _free_port() -> int:
@@ -320,13 +338,19 @@ def run_serve_bench(quick: bool, seed: int, *, clients: tuple[int, ...] = (0, 1,
         runs: dict[str, list[dict]] = {"replay": []}
         for n in clients:
             runs[f"serve_{n}_clients"] = []
+        probes: list[float] = []
         for _ in range(repeats):
+            probes.append(round(host_probe(), 1))
             runs["replay"].append(measure_replay(rec))
             for n in clients:
+                probes.append(round(host_probe(), 1))
                 runs[f"serve_{n}_clients"].append(measure_serve(rec, n, warmup_s, window_s))
+        probes.append(round(host_probe(), 1))
+    out["host_probe_ms"] = probes
     for name, rs in runs.items():
         per = [r["cpu_ms_per_frame"] for r in rs if r.get("cpu_ms_per_frame")]
         out[name] = {"cpu_ms_per_frame": round(min(per), 3) if per else None,
+                     "cpu_ms_per_frame_median": round(statistics.median(per), 3) if per else None,
                      "cpu_ms_per_frame_runs": per, "last_run": rs[-1]}
     base = out["replay"]["cpu_ms_per_frame"]
     for n in clients:
@@ -334,7 +358,9 @@ def run_serve_bench(quick: bool, seed: int, *, clients: tuple[int, ...] = (0, 1,
         out[f"serve_{n}_clients"]["ratio_to_replay"] = round(v / base, 2) if v and base else None
     out["note"] = ("cpu_ms_per_frame: process CPU time (all threads) over frames processed; the least of "
                    "the repeats (the machine's other load only adds); serve at real time, replay as fast "
-                   "as it goes, both start-up excluded; dashboards run in the bench process")
+                   "as it goes, both start-up excluded; dashboards run in the bench process; "
+                   f"host_probe_ms: CPU time of {PROBE_ITERATIONS} Python additions before each run and "
+                   "after the last (larger: a slower, busier host)")
     return out
 
 
