@@ -161,8 +161,15 @@ class Runtime:
         self._pipeline = Pipeline(self.calibration, self.tagmap, self.options.pipeline)
         self._latest_frame: tuple[Frame, list[Detection]] | None = None
         self._frame_seq = 0
-        self._detections_event: dict | None = None
-        self._snap: dict = {"pose": None, "fused": None, "imu": None, "detections": [], "truth": None}
+        # The latest frame's JSON views (tag pose, detections, truth, ...) are built when someone
+        # reads them, once per frame (``_frame_view``), not at 30 fps for nobody.
+        self._frame_raw: tuple[int, Frame, FrameResult] | None = None
+        self._frame_view: dict | None = None
+        # (t_ns, estimated T_world_cam, true T_world_cam) of the latest frame with each estimate
+        self._truth_tag: tuple | None = None
+        self._truth_fused: tuple | None = None
+        self._truth_err_cache: tuple[tuple, dict | None] | None = None
+        self._snap: dict = {"fused": None}
         self._recorder: RecorderOutput | None = None
         self._recording_lock = threading.Lock()  # start / stop of the one recording
         # called (path, final status) after a recording is finished: e.g. the listing's index
@@ -175,7 +182,6 @@ class Runtime:
         self._state = "starting"
         self._t_pub = {"fused": 0.0, "status": 0.0}
         self._rate = {"imu": RateMeter(), "frames": RateMeter()}
-        self._truth_err: dict | None = None
         self._last_tag_t = None
         self._imu_latest: ImuSample | None = None
         self._imu_record: tuple[ImuSample, dict] | None = None
@@ -300,6 +306,30 @@ class Runtime:
         return fused
 
     def _on_frame(self, frame: Frame, r: FrameResult) -> None:
+        if r.tag_pose is not None:
+            self._last_tag_t = time.monotonic()
+        with self._frame_cv:
+            self._frame_seq += 1
+            self._latest_frame = (frame, r.detections)
+            seq = self._frame_seq
+            self._frame_cv.notify_all()
+        truth = frame.T_world_cam_true
+        with self._lock:
+            self._frame_raw = (seq, frame, r)
+            self._frame_view = None
+            if truth is not None:
+                if r.tag_pose is not None:
+                    self._truth_tag = (r.t_ns, r.tag_pose.T_world_cam, truth)
+                if r.fused_T_world_cam is not None:
+                    self._truth_fused = (r.t_ns, r.fused_T_world_cam, truth)
+
+    def _view(self) -> dict:
+        """The latest frame's JSON views, built on the first read after the frame (caller holds
+        ``_lock``); the dicts handed out are never changed later."""
+        view = self._frame_view
+        if view is not None or self._frame_raw is None:
+            return view or {"pose": None, "detections": [], "truth": None, "event": None}
+        seq, frame, r = self._frame_raw
         tag = None
         if r.tag_pose is not None:
             tag = _pose_dict(r.tag_pose.T_world_cam)
@@ -310,51 +340,48 @@ class Runtime:
                 "reproj_rms_px": r.tag_pose.reproj_rms_px,
                 "sigma_position_m": [float(v) for v in r.tag_pose.position_sigma_m],
             })
-            self._last_tag_t = time.monotonic()
         truth = None
         if frame.T_world_cam_true is not None:
             truth = _pose_dict(frame.T_world_cam_true)
             truth["t_ns"] = frame.t_ns
-            # a new dict each time: the one handed out (status, /pose, SSE) is never changed later
-            err = dict(self._truth_err or {})
-            if r.tag_pose is not None:
-                err.update({
-                    "t_ns": r.t_ns,
-                    "tag_position_error_m": float(np.linalg.norm(
-                        r.tag_pose.T_world_cam.t - frame.T_world_cam_true.t)),
-                    "tag_orientation_error_deg": float(np.degrees(rotation_angle(
-                        r.tag_pose.T_world_cam.R.T @ frame.T_world_cam_true.R))),
-                })
-            if r.fused_T_world_cam is not None:
-                err.setdefault("t_ns", r.t_ns)
-                err["fused_position_error_m"] = float(np.linalg.norm(
-                    r.fused_T_world_cam.t - frame.T_world_cam_true.t))
-            self._truth_err = err or None
         dets = detections_to_list(r.detections)
-        with self._frame_cv:
-            self._frame_seq += 1
-            self._latest_frame = (frame, r.detections)
-            seq = self._frame_seq
-            self._frame_cv.notify_all()
-        with self._lock:
-            self._snap["pose"] = tag
-            self._snap["detections"] = dets
-            self._snap["truth"] = truth
-            self._snap["frame"] = {"t_ns": frame.t_ns, "seq": frame.seq,
-                                   "detect_ms": r.detect_ms, "pose_ms": r.pose_ms}
-            self._snap["update"] = None if r.update is None else r.update.to_dict()
-            self._detections_event = {"t_ns": frame.t_ns, "seq": seq, "detections": dets,
-                                      "tag_pose": tag, "truth": truth}
+        view = self._frame_view = {
+            "pose": tag, "detections": dets, "truth": truth,
+            "frame": {"t_ns": frame.t_ns, "seq": frame.seq, "detect_ms": r.detect_ms, "pose_ms": r.pose_ms},
+            "update": None if r.update is None else r.update.to_dict(),
+            "event": {"t_ns": frame.t_ns, "seq": seq, "detections": dets, "tag_pose": tag, "truth": truth},
+        }
+        return view
 
     @property
     def truth_error(self) -> dict | None:
-        """Latest tag-only and fused position errors against the simulator's truth (None on hardware)."""
-        return self._truth_err
+        """Latest tag-only and fused position errors against the simulator's truth (None on hardware);
+        ``t_ns`` is the latest frame they describe."""
+        with self._lock:
+            key = (self._truth_tag, self._truth_fused)
+            cached = self._truth_err_cache
+            if cached is not None and cached[0][0] is key[0] and cached[0][1] is key[1]:
+                return cached[1]
+            err: dict = {}
+            if self._truth_tag is not None:
+                t_ns, est, true = self._truth_tag
+                err.update({
+                    "t_ns": t_ns,
+                    "tag_position_error_m": float(np.linalg.norm(est.t - true.t)),
+                    "tag_orientation_error_deg": float(np.degrees(rotation_angle(est.R.T @ true.R))),
+                })
+            if self._truth_fused is not None:
+                t_ns, est, true = self._truth_fused
+                err["t_ns"] = max(t_ns, err.get("t_ns", t_ns))
+                err["fused_position_error_m"] = float(np.linalg.norm(est.t - true.t))
+            out = err or None
+            self._truth_err_cache = (key, out)
+            return out
 
     def detections_event(self) -> dict | None:
         """The SSE "detections" event of the latest frame."""
         with self._lock:
-            return self._detections_event
+            return self._view()["event"]
 
     def pose_payload(self) -> dict:
         """The SSE "pose" event: fused, tag-only and true poses as last seen."""
@@ -362,8 +389,8 @@ class Runtime:
 
     def _pose_payload(self) -> dict:
         with self._lock:
-            return {"fused": self._snap.get("fused"), "tag": self._snap.get("pose"),
-                    "truth": self._snap.get("truth")}
+            view = self._view()
+            return {"fused": self._snap.get("fused"), "tag": view["pose"], "truth": view["truth"]}
 
     def _publish_status(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -376,6 +403,8 @@ class Runtime:
         """Latest values, JSON-ready: fused, pose (tag-only), imu, detections, truth, frame, update."""
         with self._lock:
             snap = dict(self._snap)
+            view = self._view()
+        snap.update({k: v for k, v in view.items() if k != "event"})
         snap["imu"] = self.imu_record()
         return snap
 
@@ -438,7 +467,7 @@ class Runtime:
             "recording": self.recording_status(),
             "errors": list(self._errors),
             "last_tag_s_ago": no_tag_s,
-            "truth_error": self._truth_err,
+            "truth_error": self.truth_error,
             "tags": tags,
             "subscribers": self.bus.n_subscribers,
             "outputs": self.outputs_health(),
