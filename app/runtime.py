@@ -178,6 +178,7 @@ class Runtime:
         self._outputs: tuple[Output, ...] = tuple(outputs)
         self._output_errors: dict[str, int] = {}
         self._estimate_cache: tuple[int, object] | None = None
+        self._fused_cache: tuple[object, dict] | None = None  # (estimate, its snapshot dict)
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
         self._t_pub = {"fused": 0.0, "status": 0.0}
@@ -300,7 +301,11 @@ class Runtime:
         est = self.estimate()
         if est is None:
             return None
+        cached = self._fused_cache
+        if cached is not None and cached[0] is est:
+            return cached[1]  # the same estimate (no event since): the same dict
         fused = _fused_dict(est)
+        self._fused_cache = (est, fused)
         with self._lock:
             self._snap["fused"] = fused
         return fused
@@ -529,7 +534,7 @@ class Runtime:
         self._restart_outputs()
 
     def _restart_outputs(self) -> None:
-        self._estimate_cache = None  # it was the old pipeline's
+        self._estimate_cache = self._fused_cache = None  # they were the old pipeline's
         context = self.output_context()
         for out in self._outputs:
             self._call(out, "start", context)

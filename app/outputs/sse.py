@@ -2,7 +2,10 @@
 
 Publishing only appends to each subscriber's bounded queue (``app.runtime.Broadcaster``: the
 oldest message is dropped for a slow browser), so it never blocks the pipeline. The rates are
-``[outputs.sse]``'s.
+``[outputs.sse]``'s, but "pose" and "detections", which only the streams read, are published no
+faster than a stream sends them (``app.streams.DEFAULT_RATES_HZ``: 10 and 5 a second): a stream
+keeps the newest of each and drops the rest, so anything faster is built for nobody ("imu" also
+feeds the IMU wizard, at its own rate).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import logging
 import time
 
 from app.outputs.base import OutputContext, OutputHealth
+from app.streams import DEFAULT_RATES_HZ
 from core.samples import Frame, ImuSample
 from fusion.pipeline import FrameResult
 
@@ -24,7 +28,8 @@ class SseOutput:
     ----------
     runtime : app.runtime.Runtime
     imu_hz, pose_hz : float
-        Rates of the "imu" and "pose" events (every frame gives one "detections" event).
+        Rates of the "imu" and "pose" events ("pose" at most a stream's rate); "detections" go
+        out at a stream's rate, each the latest frame's.
     """
 
     name = "sse"
@@ -34,8 +39,9 @@ class SseOutput:
             raise ValueError("SSE rates must be > 0 Hz")
         self.runtime = runtime
         self.imu_period_s = 1.0 / imu_hz
-        self.pose_period_s = 1.0 / pose_hz
-        self._t = {"imu": 0.0, "pose": 0.0}
+        self.pose_period_s = max(1.0 / pose_hz, 1.0 / DEFAULT_RATES_HZ["pose"])
+        self.detections_period_s = 1.0 / DEFAULT_RATES_HZ["detections"]
+        self._t = {"imu": 0.0, "pose": 0.0, "detections": 0.0}
         self.stats = OutputHealth()
 
     def start(self, context: OutputContext) -> None:
@@ -58,9 +64,11 @@ class SseOutput:
     def on_frame(self, frame: Frame, result: FrameResult) -> None:
         if not self.runtime.bus.n_subscribers:
             return
-        self.runtime.bus.publish("detections", self.runtime.detections_event())
-        self.stats.sent("detections")
         now = time.monotonic()
+        if now - self._t["detections"] >= self.detections_period_s:
+            self._t["detections"] = now
+            self.runtime.bus.publish("detections", self.runtime.detections_event())
+            self.stats.sent("detections")
         if result.mode == "vision_only" and now - self._t["pose"] >= self.pose_period_s \
                 and self.runtime.refresh_fused() is not None:  # no IMU: the pose moves at frames
             self._t["pose"] = now

@@ -159,7 +159,8 @@ def test_runtime_feeds_outputs_and_reports_one_health_line_each(sim_rig):
     # the output that raised went on being fed; its failure is counted in its health line
     assert st["outputs"]["probe"] == {"state": "running", "frames": 30, "call_failures": 1}
     assert set(st["outputs"]) == {"sse", "probe"}
-    assert st["outputs"]["sse"]["counts"]["detections"] == 30
+    # at most a stream's rate (5/s of wall time), each the latest frame's, never more than one a frame
+    assert 1 <= st["outputs"]["sse"]["counts"]["detections"] <= 30
     sub.close()
 
 
