@@ -15,12 +15,13 @@ way the covariance does not show is caught. A predicted tag missing from its reg
 same frame to a whole-frame search, unless the last whole-frame search did not find it either
 (a tag too oblique or too far to detect must not make every frame cost twice).
 
-A region's cost is its tag's, not its pixels' (the segmentation of the tag's own cells, some
-2 ms a region at full resolution on this host, 0.4 ms on a flat crop), so a region whose tag
-is predicted large (``large_tag_px`` on its shortest side) is searched at ``large_tag_decimate``
-with the library's edge refinement on the full-resolution image: on the tank recording
-(`seapose bench --only detect`, regions around the true pose) that halves the region's cost and
-leaves the corners within 0.07 px RMS of the truth (0.06 at full resolution). Murky water is
+A region's cost is its tag's, not its pixels' (the segmentation of the tag's own cells: 1-2 ms
+a region at full resolution on the development host, 0.15 ms on a flat crop), so a region whose
+tag is predicted large (``large_tag_px`` on its shortest side) is searched at
+``large_tag_decimate`` with the library's edge refinement on the full-resolution image: on 462
+regions of the 40 s tank recording, around the true pose, that halves the region's cost and
+leaves the corners 0.064 px RMS from the truth (0.059 at full resolution; README, "Fitting the
+Pi 4"). Murky water is
 different: a faint tag that full resolution finds is often lost decimated. So a region whose
 tag the decimated search misses is searched again at full resolution in the same frame, and
 that tag keeps full-resolution regions for ``full_res_hold_frames`` frames: detection finds
