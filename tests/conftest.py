@@ -1,8 +1,9 @@
-"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, and the
-Flask tutorial's ``app`` and ``client``."""
+"""Shared fixtures: paths, the shared reference data, free ports, a seeded simulated rig, and
+documents mutated field by field against their schema (the web app's are in tests/app/conftest.py)."""
 
 from __future__ import annotations
 
+import copy
 import os
 import socket
 from pathlib import Path
@@ -11,7 +12,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
-TEST_TOKEN = "test-token-0123456789abcdef"
 
 
 @pytest.fixture(autouse=True)
@@ -50,21 +50,6 @@ def shared_files(shared_data):
     return get
 
 
-@pytest.fixture
-def app(tmp_path):
-    """A fresh web app with no source (data endpoints answer 503), token auth on (``TEST_TOKEN``)."""
-    from app.server import create_app
-
-    return create_app(overrides={"TESTING": True, "AUTH": True, "API_TOKEN": TEST_TOKEN,
-                                 "CONFIG_DIR": str(tmp_path), "DATA_DIR": str(tmp_path),
-                                 "RECORDINGS_DIR": str(tmp_path / "recordings")})
-
-
-@pytest.fixture
-def client(app):
-    return app.test_client()
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -93,3 +78,75 @@ def sim_rig():
     yield make
     for r in rigs:
         r.close()
+
+
+# Values put in place of every field of a document in turn: wrong types, range edges, odd shapes.
+REPLACEMENTS = (None, True, "x", -1, 0, 1, 3, 4, 7, 8, 36, 2.5, 640.0, -0.5, 1e9, -1e9, 255, 256,
+                [], {}, [0, 0, 1], [1, 0, 0, 0], [0.5, 0.5, 0.5, 0.5], [2, 0, 0, 0], [1, 2, 3],
+                [1, 2, 3, 4, 5])
+_DELETE = object()
+
+
+def tree(obj, prefix=()):
+    """Every (path, value) under a JSON value, containers included."""
+    yield prefix, obj
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
+    for k, v in items:
+        yield from tree(v, prefix + (k,))
+
+
+def _set(doc, path, value):
+    out = copy.deepcopy(doc)
+    node = out
+    for k in path[:-1]:
+        node = node[k]
+    if value is _DELETE:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return out
+
+
+class SchemaCases:
+    """A document's JSON Schema (``calibration_store.json_schema``) and its variants."""
+
+    tree = staticmethod(tree)
+
+    def validator(self, name: str):
+        import jsonschema_rs
+
+        from calibration_store.json_schema import json_schemas
+
+        root = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+                "components": {"schemas": json_schemas()}, "$ref": f"#/components/schemas/{name}"}
+        return jsonschema_rs.Draft202012Validator(root)
+
+    def variants(self, doc):
+        """(path, replacement, document): ``doc`` with each field replaced by each of REPLACEMENTS,
+        deleted, or given an unknown key."""
+        for path, value in list(tree(doc)):
+            if not path:
+                continue
+            for r in REPLACEMENTS:
+                yield path, r, _set(doc, path, r)
+            if isinstance(path[-1], str):
+                yield path, "(deleted)", _set(doc, path, _DELETE)
+            if isinstance(value, dict):
+                yield path, "(extra key)", _set(doc, path, dict(value, unknown_key=1))
+
+    def refused(self, name: str, doc, *, per_field: bool = False) -> list[tuple[str, object]]:
+        """(where, document) of every variant of ``doc`` the schema ``name`` refuses (``per_field``:
+        the first of each field's, plus each extra key)."""
+        v = self.validator(name)
+        out, fields = [], set()
+        for p, r, d in self.variants(doc):
+            if v.is_valid(d) or (per_field and (p, r == "(extra key)") in fields):
+                continue
+            fields.add((p, r == "(extra key)"))
+            out.append((f"{'.'.join(map(str, p))} = {r!r}", d))
+        return out
+
+
+@pytest.fixture(scope="session")
+def schema_cases() -> SchemaCases:
+    return SchemaCases()
