@@ -121,9 +121,10 @@ def _up(live: LiveServer) -> bool:
         return False
 
 
-def read_sse(resp: requests.Response, max_events: int = 1000,
-             max_s: float = 5.0) -> list[tuple[str, dict, float]]:
-    """Parse an SSE response into (event, data, arrival time) until ``max_events`` or ``max_s``."""
+def read_sse(resp: requests.Response, max_events: int = 1000, max_s: float = 5.0,
+             until=None) -> list[tuple[str, dict, float]]:
+    """Parse an SSE response into (event, data, arrival time) until ``max_events``, ``max_s`` or
+    ``until(events)`` is true (a condition, so that a slow, loaded host only takes longer)."""
     import json
 
     out: list[tuple[str, dict, float]] = []
@@ -137,7 +138,7 @@ def read_sse(resp: requests.Response, max_events: int = 1000,
             if event is not None and data:
                 out.append((event, json.loads("\n".join(data)), time.monotonic()))
             event, data = None, []
-            if len(out) >= max_events or time.monotonic() > t_end:
+            if len(out) >= max_events or time.monotonic() > t_end or (until is not None and until(out)):
                 break
             continue
         if line.startswith(":"):
