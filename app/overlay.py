@@ -63,7 +63,8 @@ def _detection_fields(det) -> tuple[int, np.ndarray, np.ndarray]:
     return int(det.id), np.asarray(det.corners_px, float), np.asarray(det.center_px, float)
 
 
-def draw_overlay(image: np.ndarray, detections: list, pose_lines: list[str] | None = None) -> np.ndarray:
+def draw_overlay(image: np.ndarray, detections: list, pose_lines: list[str] | None = None,
+                 image_scale: float = 1.0) -> np.ndarray:
     """A BGR copy of ``image`` with each tag outlined, its centre dotted and its id written.
 
     Parameters
@@ -75,6 +76,8 @@ def draw_overlay(image: np.ndarray, detections: list, pose_lines: list[str] | No
         the tag's orientation shows.
     pose_lines : list of str, optional
         Text written top-left (e.g. position and roll/pitch/yaw).
+    image_scale : float
+        How much ``image`` was resized from the frame the corners are in (a scaled-down preview).
 
     Returns
     -------
@@ -91,6 +94,9 @@ def draw_overlay(image: np.ndarray, detections: list, pose_lines: list[str] | No
             continue
         if corners.shape != (4, 2) or not np.all(np.isfinite(corners)):
             continue
+        if image_scale != 1.0:  # pixel centres: x' + 0.5 = s (x + 0.5)
+            corners = (corners + 0.5) * image_scale - 0.5
+            centre = (np.asarray(centre, float) + 0.5) * image_scale - 0.5
         pts = np.round(corners * scale).astype(np.int32)
         cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, _GREEN, 2, cv2.LINE_AA, shift)
         cv2.line(out, tuple(pts[0]), tuple(pts[1]), _RED, 2, cv2.LINE_AA, shift)

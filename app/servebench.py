@@ -102,6 +102,9 @@ def child_replay(rec: Path) -> dict:
 
 
 PROBE_ITERATIONS = 1_000_000
+# The dashboard asks for its video panel's width in device pixels: about 640 on a laptop at a device
+# pixel ratio of 1 (the panel is half the window); the bench's dashboards ask the same.
+DASHBOARD_VIDEO_PX = 640
 
 
 def host_probe() -> float:
@@ -198,8 +201,8 @@ class Dashboard:
         import requests
 
         try:
-            with requests.get(f"{self._url}/api/v1/camera.mjpg?max_s={self._seconds:.0f}", stream=True,
-                              timeout=10) as r:
+            url = f"{self._url}/api/v1/camera.mjpg?max_s={self._seconds:.0f}&width={DASHBOARD_VIDEO_PX}"
+            with requests.get(url, stream=True, timeout=10) as r:
                 r.raise_for_status()
                 for chunk in r.iter_content(65536):
                     self.counts["mjpeg_frames"] += chunk.count(b"--seaposeframe")

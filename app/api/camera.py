@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import threading
 
+import cv2
 from flask import Blueprint, abort, current_app
 
 from app.api import get_runtime, query_flag, query_number
@@ -18,26 +19,45 @@ bp = Blueprint("camera", __name__, url_prefix="/api/v1")
 
 
 
+# Preview widths are rounded up to this step, so that dashboards of similar sizes share one encoding.
+WIDTH_STEP_PX = 160
+
+
+def preview_width(requested: int, frame_width: int) -> int:
+    """The width a preview is encoded at: the request rounded up to ``WIDTH_STEP_PX``, never wider
+    than the frame (0: the frame's own)."""
+    if requested <= 0:
+        return frame_width
+    return min(frame_width, -(-requested // WIDTH_STEP_PX) * WIDTH_STEP_PX)
+
+
 class JpegCache:
-    """Encodes each (frame, overlay, quality) once, however many clients watch it."""
+    """Encodes each (frame, overlay, quality, width) once, however many clients watch it."""
 
     def __init__(self):
         self._lock = threading.Lock()
-        self._cache: dict[tuple[bool, int], tuple[int, bytes]] = {}
+        self._cache: dict[tuple[bool, int, int], tuple[int, bytes]] = {}
         self.encoded = 0
 
-    def get(self, rt, seq: int, frame, detections, *, overlay: bool, quality: int) -> bytes:
-        key = (overlay, quality)
+    def get(self, rt, seq: int, frame, detections, *, overlay: bool, quality: int, width: int = 0) -> bytes:
+        image = frame.image
+        w = preview_width(width, image.shape[1])
+        key = (overlay, quality, w)
         with self._lock:
             hit = self._cache.get(key)
             if hit is not None and hit[0] == seq:
                 return hit[1]
-            image = frame.image
+            s = w / image.shape[1]
+            if w < image.shape[1]:
+                # A dashboard's panel is a fraction of the sensor's width: encoding at the panel's
+                # size costs a fraction of the full frame's (JPEG and overlay alike).
+                h = max(1, round(image.shape[0] * s))
+                image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
             if overlay:
                 snap = rt.snapshot()
                 est = snap.get("fused") or snap.get("pose")
                 label = "fused" if snap.get("fused") else "tags"
-                image = draw_overlay(image, detections, pose_text(est, label))
+                image = draw_overlay(image, detections, pose_text(est, label), image_scale=s)
             jpg = encode_jpeg(image, quality)
             self._cache[key] = (seq, jpg)
             self.encoded += 1
@@ -53,11 +73,12 @@ def camera_jpg():
     rt = get_runtime()
     overlay = query_flag("overlay", True)
     quality = int(query_number("quality", 80, 10, 100, integer=True))
+    width = int(query_number("width", 0, 0, 16384, integer=True))
     got = rt.wait_frame(0, timeout=0.0)
     if got is None:
         abort(503, description="no camera frame yet")
     seq, frame, dets = got
-    return jpeg_response(_cache().get(rt, seq, frame, dets, overlay=overlay, quality=quality))
+    return jpeg_response(_cache().get(rt, seq, frame, dets, overlay=overlay, quality=quality, width=width))
 
 
 @bp.get("/camera.mjpg")
@@ -65,6 +86,7 @@ def camera_mjpg():
     rt = get_runtime()
     overlay = query_flag("overlay", True)
     quality = int(query_number("quality", 80, 10, 100, integer=True))
+    width = int(query_number("width", 0, 0, 16384, integer=True))
     max_fps = float(current_app.config["MJPEG_MAX_FPS"])
     fps = query_number("fps", max_fps, 0.5, max_fps)
     max_s = query_number("max_s", 0.0, 0.0, 86400.0)
@@ -72,10 +94,14 @@ def camera_mjpg():
 
     def render() -> bytes | None:
         got = rt.wait_frame(0, timeout=0.0)  # the newest frame
-        return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality)
+        return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality, width=width)
 
     return mjpeg_response(render, rt.wait_frame, fps=fps, max_s=max_s)
 
+
+WIDTH = query_param("width", {"type": "integer", "minimum": 0, "maximum": 16384},
+                    f"encode at about this width, px (rounded up to {WIDTH_STEP_PX}; 0 or wider than the "
+                    "frame: the frame's own), the overlay scaled with it")
 
 # This blueprint's part of the OpenAPI document (app/openapi.py gathers every blueprint's).
 OPENAPI_PATHS: dict = {
@@ -84,9 +110,9 @@ OPENAPI_PATHS: dict = {
         ok={"description": "MJPEG stream",
             "content": {"multipart/x-mixed-replace": {"schema": {"type": "string"}}}},
         params=[query_param("fps", {"type": "number", "minimum": 0.5, "maximum": 30}, "most frames a second"),
-                OVERLAY, QUALITY, MAX_S], codes=(400, 503))},
+                OVERLAY, QUALITY, WIDTH, MAX_S], codes=(400, 503))},
     "/api/v1/camera.jpg": {"get": operation(
         "The latest frame as one JPEG", tag="camera", op_id="getCameraJpeg",
         ok={"description": "JPEG", "content": {"image/jpeg": {"schema": {"type": "string"}}}},
-        params=[OVERLAY, QUALITY], codes=(400, 503))},
+        params=[OVERLAY, QUALITY, WIDTH], codes=(400, 503))},
 }

@@ -118,6 +118,31 @@ def test_single_jpeg(live):
     assert live.get("/api/v1/camera.jpg?quality=5").status_code == 400
 
 
+def test_preview_width_scales_frame_and_overlay(live):
+    """A dashboard asks for its panel's width: the JPEG comes at that width (rounded up to the
+    shared step), the same picture as the full frame scaled, overlay included."""
+    import cv2
+    import numpy as np
+
+    from app.api.camera import WIDTH_STEP_PX
+
+    full = cv2.imdecode(np.frombuffer(live.get("/api/v1/camera.jpg").content, np.uint8), cv2.IMREAD_COLOR)
+    W = full.shape[1]
+    r = live.get("/api/v1/camera.jpg?width=300")
+    assert r.status_code == 200
+    small = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)
+    w = min(W, -(-300 // WIDTH_STEP_PX) * WIDTH_STEP_PX)
+    assert small.shape[1] == w and abs(small.shape[0] - full.shape[0] * w / W) <= 1
+    assert cv2.imdecode(np.frombuffer(live.get(f"/api/v1/camera.jpg?width={W + 999}").content, np.uint8),
+                        cv2.IMREAD_COLOR).shape[1] == W  # never wider than the frame
+    assert live.get("/api/v1/camera.jpg?width=-1").status_code == 400
+    with live.get("/api/v1/camera.mjpg?max_s=1&width=320", stream=True) as resp:
+        buf = b"".join(resp.iter_content(65536))
+    a, b = buf.find(b"\xff\xd8\xff"), buf.find(b"\xff\xd9")
+    frame = cv2.imdecode(np.frombuffer(buf[a:b + 2], np.uint8), cv2.IMREAD_COLOR)
+    assert frame.shape[1] == min(W, 320)
+
+
 def test_stream_cap_gives_clear_503_and_frees_slots(live):
     resps = [live.get("/api/v1/stream?events=status&max_s=4", stream=True) for _ in range(4)]
     try:

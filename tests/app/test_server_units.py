@@ -142,3 +142,24 @@ def test_json_answers_have_no_nan_and_every_api_is_registered(app, client):
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
     assert {"recordings", "wizard_camera", "wizard_imu", "docs"} <= set(app.blueprints)
     assert client.get("/api/v1/pose").status_code == 503  # no source: the data endpoints say so
+
+
+def test_overlay_scaled_with_a_preview():
+    """Corners drawn on a half-size preview land where the full frame's corners land, halved."""
+    import cv2
+
+    det = {"id": 3, "corners_px": [[100.5, 60.5], [180.5, 60.5], [180.5, 140.5], [100.5, 140.5]],
+           "center_px": [140.5, 100.5]}
+    full = draw_overlay(np.zeros((240, 320), np.uint8), [det])
+    half = draw_overlay(np.zeros((120, 160), np.uint8), [det], image_scale=0.5)
+    ref = cv2.resize(full, (160, 120), interpolation=cv2.INTER_AREA)
+
+    def outline_box(img):  # the green outline alone (the id text and the dot are yellow)
+        g, r = img[..., 1].astype(int), img[..., 2].astype(int)
+        ys, xs = np.nonzero((g > 100) & (r < g - 80))
+        return np.array([xs.min(), ys.min(), xs.max(), ys.max()], float)
+
+    assert np.abs(outline_box(half) - outline_box(ref)).max() <= 1.5
+    # without the scale the outline would be drawn at the full frame's coordinates
+    unscaled = draw_overlay(np.zeros((120, 160), np.uint8), [det])
+    assert np.abs(outline_box(unscaled) - outline_box(ref)).max() > 20
