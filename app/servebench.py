@@ -102,9 +102,11 @@ def child_replay(rec: Path) -> dict:
 
 
 PROBE_ITERATIONS = 1_000_000
-# The dashboard asks for its video panel's width in device pixels: about 640 on a laptop at a device
-# pixel ratio of 1 (the panel is half the window); the bench's dashboards ask the same.
+# The dashboard asks for its video panel's width in device pixels (about 640 on a laptop at a device
+# pixel ratio of 1: the panel is half the window) at 15 frames a second (static/js/dashboard.js);
+# the bench's dashboards ask the same.
 DASHBOARD_VIDEO_PX = 640
+DASHBOARD_VIDEO_FPS = 15
 
 
 def host_probe() -> float:
@@ -201,7 +203,8 @@ class Dashboard:
         import requests
 
         try:
-            url = f"{self._url}/api/v1/camera.mjpg?max_s={self._seconds:.0f}&width={DASHBOARD_VIDEO_PX}"
+            url = (f"{self._url}/api/v1/camera.mjpg?max_s={self._seconds:.0f}&width={DASHBOARD_VIDEO_PX}"
+                   f"&fps={DASHBOARD_VIDEO_FPS}")
             with requests.get(url, stream=True, timeout=10) as r:
                 r.raise_for_status()
                 for chunk in r.iter_content(65536):

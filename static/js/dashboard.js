@@ -97,14 +97,16 @@
   let view3dUrl = null;
   function videoMsg(text, cls) { $("video-msg").textContent = text || ""; $("video-msg").className = cls || "muted"; }
   // The stream is encoded at the panel's size in device pixels, not the sensor's (the server
-  // rounds it up, so dashboards of similar sizes share one encoding).
+  // rounds it up, so dashboards of similar sizes share one encoding), at 15 frames a second:
+  // enough to watch the tags, and half the JPEG work of the camera's 30 on the Pi.
+  const VIDEO_FPS = 15;
   function videoWidth() {
     const w = Math.round(($("video").clientWidth || 0) * (window.devicePixelRatio || 1));
     return w > 0 ? w : 0;
   }
   function startVideo() {
     clearTimeout(videoRetry);
-    $("video").src = `${VIDEO_URL}?width=${videoWidth()}&t=${Date.now()}`;
+    $("video").src = `${VIDEO_URL}?width=${videoWidth()}&fps=${VIDEO_FPS}&t=${Date.now()}`;
   }
   // The <img> cannot tell why a stream failed: ask the server once, then try again shortly.
   async function videoFailed() {
