@@ -115,6 +115,9 @@ def render_unit(spec: ServiceSpec) -> str:
         "StandardOutput=journal",
         "StandardError=journal",
         "SyslogIdentifier=seapose",
+        # The IMU reader raises its own priority (drivers/bno055/reader_process.py): that needs
+        # CAP_SYS_NICE, and only it.
+        "AmbientCapabilities=CAP_SYS_NICE",
         "NoNewPrivileges=yes",
         "PrivateTmp=yes",
         "ProtectSystem=full",

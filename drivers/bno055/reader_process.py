@@ -35,6 +35,22 @@ from drivers.errors import DriverError, TransportError
 log = logging.getLogger(__name__)
 
 _REQUEST_TIMEOUT_S = 5.0
+# The reader asks for this niceness. A sample the reader does not fetch within 10 ms is lost (the
+# chip overwrites its registers); at nice 0, beside busy processes of the same weight on a 2-core
+# host, it went unscheduled for over a second. Lowering niceness needs CAP_SYS_NICE (the systemd
+# unit grants it); without it the reader stays at the server's own and says so in its status.
+READER_NICE = -10
+
+
+def raise_priority(nice: int = READER_NICE) -> dict:
+    """Set this process's niceness to ``nice`` if allowed; its effective niceness and why."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        why = None
+    except OSError as e:  # PermissionError without CAP_SYS_NICE
+        why = f"could not raise the reader's priority to nice {nice}: {e.strerror or e}"
+        log.warning("%s (the IMU may be starved on a busy host)", why)
+    return {"nice": os.getpriority(os.PRIO_PROCESS, 0), "priority_error": why}
 
 
 class ImuReaderProcess:
@@ -223,6 +239,7 @@ def _child_main() -> int:
             sys.stdout.write(json.dumps(msg) + "\n")
             sys.stdout.flush()
 
+    priority = raise_priority()
     setup = json.loads(sys.stdin.readline())
     cal = setup.pop("calibration")
     src = LiveImuSource(setup.pop("port"), calibration=None if cal is None else ImuCalibration.from_dict(cal),
@@ -249,7 +266,7 @@ def _child_main() -> int:
                     emit({"id": rid, "ok": None})
                     break
                 if method == "status":
-                    value = src.status()
+                    value = {**src.status(), "reader_priority": priority}
                 elif method == "get_offsets":
                     value = src.get_offsets().hex()
                 elif method == "set_calibration":

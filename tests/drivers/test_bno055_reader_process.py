@@ -10,7 +10,7 @@ import pytest
 
 from calibration_store.schema import ImuCalibration
 from core.samples import ImuSource
-from drivers.bno055.reader_process import ImuReaderProcess
+from drivers.bno055.reader_process import READER_NICE, ImuReaderProcess
 from drivers.errors import DriverError
 from tests.drivers import bno055_fixtures as fx
 
@@ -35,6 +35,10 @@ def test_samples_status_calibration_and_close():
             json.dumps(st)
             assert st["state"] == "running" and st["stamping"] == "chip"
             assert st["process"]["alive"] and "chip_clock" in st
+            # the reader runs at READER_NICE, or says why not (no CAP_SYS_NICE)
+            prio = st["reader_priority"]
+            assert (prio["nice"] == READER_NICE and prio["priority_error"] is None) or \
+                (prio["nice"] > READER_NICE and "priority" in prio["priority_error"])
             assert src.get_offsets() == CAL.bno055_offsets
             new = replace(CAL, bno055_offsets=fx.profile(5))
             src.set_calibration(new)
@@ -60,3 +64,18 @@ def test_a_missing_port_is_an_error_state_in_status():
         assert st["state"] == "error" and st["open_failures"] >= 1 and st["process"]["alive"]
     finally:
         src.close()
+
+
+def test_raise_priority_sets_and_reports_niceness():
+    """In a child (the test's own process keeps its priority): raising niceness is always allowed;
+    lowering it below the current is allowed only with CAP_SYS_NICE, and said when refused."""
+    import subprocess
+    import sys
+
+    code = ("import json, os; from drivers.bno055.reader_process import raise_priority; "
+            "print(json.dumps([raise_priority(15), raise_priority(5)]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    up, down = json.loads(out.stdout)
+    assert up == {"nice": 15, "priority_error": None}
+    assert (down == {"nice": 5, "priority_error": None}
+            or (down["nice"] == 15 and "nice 5" in down["priority_error"]))
