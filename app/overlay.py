@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 
@@ -21,6 +22,25 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _HALO = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 
 
+_TEXT_PAD = 3
+
+
+@functools.lru_cache(maxsize=256)
+def _glyphs(text: str, scale: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(text alpha, what of the background is kept: (1 - halo) (1 - text), text height) of one
+    string, both uint8 in 1/255 and ``_TEXT_PAD`` px larger on each side; kept for the strings
+    that come back frame after frame (tag ids, labels). Read-only."""
+    (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
+    pad = _TEXT_PAD
+    mask = np.zeros((h + base + 2 * pad, w + 2 * pad), np.uint8)
+    cv2.putText(mask, text, (pad, pad + h), _FONT, scale, 255, 1, cv2.LINE_AA)
+    halo = cv2.dilate(mask, _HALO)
+    keep = cv2.multiply(cv2.bitwise_not(halo), cv2.bitwise_not(mask), scale=1.0 / 255.0)
+    mask.flags.writeable = False
+    keep.flags.writeable = False
+    return mask, keep, h
+
+
 def draw_text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.5,
               color: tuple[int, int, int] = _WHITE) -> None:
     """Write ``text`` at ``org`` (baseline left, px) in ``color`` with a 1 px black outline, in place.
@@ -29,28 +49,25 @@ def draw_text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0
     OpenCV's Hershey glyphs advance further the thicker they are, so a thick black copy
     drifts right of the thin one and the words look doubled ("degg").
     """
-    (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
-    pad = 3
+    mask, keep_full, h = _glyphs(text, float(scale))
+    pad = _TEXT_PAD
     x0, y0 = org[0] - pad, org[1] - h - pad
-    x1, y1 = org[0] + w + pad, org[1] + base + pad
+    x1, y1 = x0 + mask.shape[1], y0 + mask.shape[0]
     H, W = img.shape[:2]
     cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if cx0 >= cx1 or cy0 >= cy1:
         return
-    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cv2.putText(mask, text, (pad, pad + h), _FONT, scale, 255, 1, cv2.LINE_AA)
-    halo = cv2.dilate(mask, _HALO)
     sl = (slice(cy0 - y0, cy1 - y0), slice(cx0 - x0, cx1 - x0))
-    a_text = (mask[sl].astype(np.float32) / 255.0)[..., None]
-    a_halo = (halo[sl].astype(np.float32) / 255.0)[..., None]
+    a_text, keep = mask[sl], keep_full[sl]
     roi = img[cy0:cy1, cx0:cx1]
-    grey = roi.ndim == 2
-    px = roi[..., None].astype(np.float32) if grey else roi.astype(np.float32)
-    ink = np.array([float(np.mean(color))] if grey else color, np.float32)
-    px = px * (1.0 - a_halo)                       # the black outline
-    px = px * (1.0 - a_text) + ink * a_text        # the text on it
-    out = np.clip(px + 0.5, 0, 255).astype(np.uint8)
-    img[cy0:cy1, cx0:cx1] = out[..., 0] if grey else out
+    # out = px (1 - halo) (1 - text) + ink text, alphas in 1/255: in OpenCV's saturating uint8
+    # arithmetic (a third of the float32 numpy version's time on a line of text, +-1 level)
+    if roi.ndim == 2:
+        ink = cv2.multiply(a_text, float(np.mean(color)), scale=1.0 / 255.0)
+    else:
+        keep = cv2.merge((keep, keep, keep))
+        ink = cv2.multiply(cv2.merge((a_text, a_text, a_text)), (*map(float, color), 0.0), scale=1.0 / 255.0)
+    img[cy0:cy1, cx0:cx1] = cv2.add(cv2.multiply(roi, keep, scale=1.0 / 255.0), ink)
 
 
 _text = draw_text

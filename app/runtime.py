@@ -169,7 +169,9 @@ class Runtime:
         self._truth_tag: tuple | None = None
         self._truth_fused: tuple | None = None
         self._truth_err_cache: tuple[tuple, dict | None] | None = None
-        self._snap: dict = {"fused": None}
+        # The fused estimate of the snapshot (REST /pose, the SSE "pose"), taken at ``fused_hz`` on the
+        # pipeline thread; its JSON is built on the first read after it changed (``_fused_view``).
+        self._fused_est = None
         self._recorder: RecorderOutput | None = None
         self._recording_lock = threading.Lock()  # start / stop of the one recording
         # called (path, final status) after a recording is finished: e.g. the listing's index
@@ -178,7 +180,7 @@ class Runtime:
         self._outputs: tuple[Output, ...] = tuple(outputs)
         self._output_errors: dict[str, int] = {}
         self._estimate_cache: tuple[int, object] | None = None
-        self._fused_cache: tuple[object, dict] | None = None  # (estimate, its snapshot dict)
+        self._fused_cache: tuple[object, dict] | None = None  # (estimate, its JSON), built by a reader
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
         self._t_pub = {"fused": 0.0, "status": 0.0}
@@ -296,19 +298,26 @@ class Runtime:
             self._t_pub["fused"] = now
             self.refresh_fused()
 
-    def refresh_fused(self) -> dict | None:
-        """Rebuild the snapshot's fused pose from the latest IMU sample (pipeline thread only)."""
+    def refresh_fused(self) -> bool:
+        """Put the fused estimate at the latest event in the snapshot (pipeline thread only); False
+        before the first fix. Its JSON is built when someone reads it, once per estimate."""
         est = self.estimate()
+        if est is None:
+            return False
+        if est is not self._fused_est:
+            with self._lock:
+                self._fused_est = est  # a FusedEstimate owns copies of its arrays: safe to read anywhere
+        return True
+
+    def _fused_view(self) -> dict | None:
+        """The snapshot's fused pose as JSON (caller holds ``_lock``); the dict is never changed later."""
+        est = self._fused_est
         if est is None:
             return None
         cached = self._fused_cache
-        if cached is not None and cached[0] is est:
-            return cached[1]  # the same estimate (no event since): the same dict
-        fused = _fused_dict(est)
-        self._fused_cache = (est, fused)
-        with self._lock:
-            self._snap["fused"] = fused
-        return fused
+        if cached is None or cached[0] is not est:
+            cached = self._fused_cache = (est, _fused_dict(est))
+        return cached[1]
 
     def _on_frame(self, frame: Frame, r: FrameResult) -> None:
         if r.tag_pose is not None:
@@ -395,19 +404,20 @@ class Runtime:
     def _pose_payload(self) -> dict:
         with self._lock:
             view = self._view()
-            return {"fused": self._snap.get("fused"), "tag": view["pose"], "truth": view["truth"]}
+            return {"fused": self._fused_view(), "tag": view["pose"], "truth": view["truth"]}
 
     def _publish_status(self, force: bool = False) -> None:
         now = time.monotonic()
         if force or now - self._t_pub["status"] >= 1.0 / self.options.status_publish_hz:
             self._t_pub["status"] = now
-            self.bus.publish("status", self.status())
+            if self.bus.n_subscribers:  # status() costs milliseconds: built only for a listener
+                self.bus.publish("status", self.status())
 
     # -- readers ------------------------------------------------------------------------
     def snapshot(self) -> dict:
         """Latest values, JSON-ready: fused, pose (tag-only), imu, detections, truth, frame, update."""
         with self._lock:
-            snap = dict(self._snap)
+            snap = {"fused": self._fused_view()}
             view = self._view()
         snap.update({k: v for k, v in view.items() if k != "event"})
         snap["imu"] = self.imu_record()
@@ -534,7 +544,9 @@ class Runtime:
         self._restart_outputs()
 
     def _restart_outputs(self) -> None:
-        self._estimate_cache = self._fused_cache = None  # they were the old pipeline's
+        self._estimate_cache = None  # it was the old pipeline's
+        with self._lock:
+            self._fused_est = self._fused_cache = None
         context = self.output_context()
         for out in self._outputs:
             self._call(out, "start", context)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import cv2
 from flask import Blueprint, abort, current_app
@@ -16,8 +17,6 @@ from app.streams import jpeg_response, mjpeg_response
 log = logging.getLogger(__name__)
 
 bp = Blueprint("camera", __name__, url_prefix="/api/v1")
-
-
 
 # Preview widths are rounded up to this step, so that dashboards of similar sizes share one encoding.
 WIDTH_STEP_PX = 160
@@ -32,21 +31,33 @@ def preview_width(requested: int, frame_width: int) -> int:
 
 
 class JpegCache:
-    """Encodes each (frame, overlay, quality, width) once, however many clients watch it."""
+    """Encodes each (frame, overlay, quality, width) once, however many clients watch it; and for
+    streams at a rate below the camera's, at most that rate for all of them together.
 
-    def __init__(self):
+    Two dashboards at 15 frames a second pick different frames of a 30 fps camera unless they
+    share: a stream asking for a frame within one of its periods of the last encoding at its
+    settings gets that encoding (a frame at most one period old, what its rate asks), so the
+    encodings a second stay at the fastest stream's rate, not the sum of them.
+    """
+
+    def __init__(self, clock=time.monotonic):
         self._lock = threading.Lock()
-        self._cache: dict[tuple[bool, int, int], tuple[int, bytes]] = {}
+        self._clock = clock
+        # (overlay, quality, width) -> (frame seq, encoded at (monotonic s), JPEG bytes)
+        self._cache: dict[tuple[bool, int, int], tuple[int, float, bytes]] = {}
         self.encoded = 0
 
-    def get(self, rt, seq: int, frame, detections, *, overlay: bool, quality: int, width: int = 0) -> bytes:
+    def get(self, rt, seq: int, frame, detections, *, overlay: bool, quality: int, width: int = 0,
+            period_s: float = 0.0) -> bytes:
+        """The JPEG of frame ``seq`` (or, with ``period_s``, of a frame encoded less than
+        ``period_s`` seconds ago at the same settings)."""
         image = frame.image
         w = preview_width(width, image.shape[1])
         key = (overlay, quality, w)
         with self._lock:
             hit = self._cache.get(key)
-            if hit is not None and hit[0] == seq:
-                return hit[1]
+            if hit is not None and (hit[0] == seq or (hit[0] < seq and self._clock() - hit[1] < period_s)):
+                return hit[2]
             s = w / image.shape[1]
             if w < image.shape[1]:
                 # A dashboard's panel is a fraction of the sensor's width: encoding at the panel's
@@ -54,12 +65,12 @@ class JpegCache:
                 h = max(1, round(image.shape[0] * s))
                 image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
             if overlay:
-                snap = rt.snapshot()
-                est = snap.get("fused") or snap.get("pose")
-                label = "fused" if snap.get("fused") else "tags"
+                poses = rt.pose_payload()
+                est = poses.get("fused") or poses.get("tag")
+                label = "fused" if poses.get("fused") else "tags"
                 image = draw_overlay(image, detections, pose_text(est, label), image_scale=s)
             jpg = encode_jpeg(image, quality)
-            self._cache[key] = (seq, jpg)
+            self._cache[key] = (seq, self._clock(), jpg)
             self.encoded += 1
             return jpg
 
@@ -94,7 +105,8 @@ def camera_mjpg():
 
     def render() -> bytes | None:
         got = rt.wait_frame(0, timeout=0.0)  # the newest frame
-        return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality, width=width)
+        return None if got is None else cache.get(rt, *got, overlay=overlay, quality=quality, width=width,
+                                                  period_s=0.95 / fps)
 
     return mjpeg_response(render, rt.wait_frame, fps=fps, max_s=max_s)
 

@@ -216,7 +216,8 @@ class PathsConfig:
 class Viz3dOutputConfig:
     """``[outputs.viz3d]``: the viser 3D view (its port is ``server.viser_port``)."""
 
-    rate_hz: float = setting(30.0, "pose updates of the 3D view a second", lo=1.0, hi=60.0)
+    rate_hz: float = setting(10.0, "pose updates of the 3D view a second (each is one message set per "
+                             "viewer; as often as the dashboard's plot)", lo=1.0, hi=60.0)
     track_points: int = setting(1500, "most points kept of each drawn trajectory", lo=10, hi=100_000)
 
 

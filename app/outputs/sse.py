@@ -54,9 +54,9 @@ class SseOutput:
         now = time.monotonic()
         if now - self._t["imu"] >= self.imu_period_s:
             self._t["imu"] = now
-            bus.publish("imu", self.runtime.snapshot()["imu"])
+            bus.publish("imu", self.runtime.imu_record())
             self.stats.sent("imu")
-        if now - self._t["pose"] >= self.pose_period_s and self.runtime.refresh_fused() is not None:
+        if now - self._t["pose"] >= self.pose_period_s and self.runtime.refresh_fused():
             self._t["pose"] = now
             bus.publish("pose", self.runtime.pose_payload())
             self.stats.sent("pose")
@@ -70,7 +70,7 @@ class SseOutput:
             self.runtime.bus.publish("detections", self.runtime.detections_event())
             self.stats.sent("detections")
         if result.mode == "vision_only" and now - self._t["pose"] >= self.pose_period_s \
-                and self.runtime.refresh_fused() is not None:  # no IMU: the pose moves at frames
+                and self.runtime.refresh_fused():  # no IMU: the pose moves at frames
             self._t["pose"] = now
             self.runtime.bus.publish("pose", self.runtime.pose_payload())
             self.stats.sent("pose")

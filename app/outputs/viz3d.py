@@ -131,6 +131,7 @@ class _Viewer:
         self.drawn_version = {k: -1 for k in COLORS}
         self.h_tracks: dict = {}
         self.cleared = False
+        self.sent: dict = {}  # what this viewer was last sent (``Viz3D._draw_viewer``): only changes go
         sc, gui = client.scene, client.gui
         self.h_cam = sc.add_camera_frustum("/camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.15,
                                            color=COLORS["fused"], visible=False)
@@ -153,6 +154,7 @@ class _Viewer:
         self.own_tracks = {k: ThinnedTrack(tr.min_step_m, tr.max_points) for k, tr in viz.tracks.items()}
         self.drawn_version = {k: -1 for k in COLORS}
         self.cleared = True
+        self.sent = {k: v for k, v in self.sent.items() if not k.startswith("track_visible/")}
 
     def tracks(self, shared: dict[str, ThinnedTrack]) -> dict[str, ThinnedTrack]:
         return shared if self.own_tracks is None else self.own_tracks
@@ -173,14 +175,15 @@ class Viz3D:
     host, port : str, int
         Where viser listens (the dashboard embeds ``http://<pi>:<port>/`` in an iframe).
     rate_hz : float
-        Pose updates a second, each in one ``atomic()`` block per viewer.
+        Pose updates a second, each in one ``atomic()`` block per viewer holding only what changed
+        (none when nothing did).
     max_points : int
         Most points kept of each trajectory.
     """
 
     name = "viz3d"
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8081, *, rate_hz: float = 30.0,
+    def __init__(self, host: str = "127.0.0.1", port: int = 8081, *, rate_hz: float = 10.0,
                  max_points: int = 1500, track_period_s: float = 1.0):
         self.host = host
         self.port = port
@@ -423,28 +426,60 @@ class Viz3D:
         self.stats.sent("updates")
 
     def _draw_viewer(self, v: _Viewer, poses: dict, cam_pose, imu_pose, redraw_tracks: bool) -> None:
+        """Send ``v`` what changed since its last update, in one ``atomic()`` block; nothing at all
+        (not even a wake-up of viser's loop) when nothing did (a camera at rest, a paused replay)."""
+        truth = poses["truth"]
+        want = {
+            "cam_visible": cam_pose is not None and bool(v.cb["camera"].value),
+            "imu_visible": cam_pose is not None and bool(v.cb["imu"].value),
+            "truth_visible": truth is not None and bool(v.cb["truth"].value),
+            "cam_pose": _pose_key(cam_pose), "imu_pose": _pose_key(imu_pose), "truth_pose": _pose_key(truth),
+        }
+        tracks = v.tracks(self.tracks)
+        for k in tracks:
+            want[f"track_visible/{k}"] = bool(v.cb[k].value)
+        changed = {k for k, val in want.items() if v.sent.get(k, _UNSENT) != val}
+        redraw = {k for k, tr in tracks.items()
+                  if redraw_tracks and tr.version != v.drawn_version[k] and len(tr) >= 2}
+        if not changed and not redraw and not v.cleared:
+            return
         c = v.client
         with c.atomic():
-            v.h_cam.visible = cam_pose is not None and v.cb["camera"].value
-            if cam_pose is not None:
+            if "cam_visible" in changed:
+                v.h_cam.visible = want["cam_visible"]
+            if cam_pose is not None and "cam_pose" in changed:
                 v.h_cam.position, v.h_cam.wxyz = cam_pose[0], cam_pose[1]
+            if imu_pose is not None and "imu_pose" in changed:
                 v.h_imu.position, v.h_imu.wxyz = imu_pose
-            v.h_imu.visible = cam_pose is not None and v.cb["imu"].value
-            truth = poses["truth"]
-            v.h_truth_cam.visible = truth is not None and v.cb["truth"].value
-            if truth is not None:
+            if "imu_visible" in changed:
+                v.h_imu.visible = want["imu_visible"]
+            if "truth_visible" in changed:
+                v.h_truth_cam.visible = want["truth_visible"]
+            if truth is not None and "truth_pose" in changed:
                 v.h_truth_cam.position, v.h_truth_cam.wxyz = truth[0], truth[1]
             if v.cleared:  # drop this viewer's drawn trajectories; redrawn once they have points
                 v.cleared = False
                 for h in v.h_tracks.values():
                     h.remove()
                 v.h_tracks.clear()
-            for k, tr in v.tracks(self.tracks).items():
-                visible = bool(v.cb[k].value)
-                if redraw_tracks and tr.version != v.drawn_version[k] and len(tr) >= 2:
+            for k, tr in tracks.items():
+                visible = want[f"track_visible/{k}"]
+                if k in redraw:
                     v.drawn_version[k] = tr.version
                     v.h_tracks[k] = c.scene.add_line_segments(
                         f"/traj/{k}", tr.segments(), COLORS[k], thickness=3.0, thickness_units="screen",
                         visible=visible)
-                elif k in v.h_tracks:
+                elif k in v.h_tracks and f"track_visible/{k}" in changed:
                     v.h_tracks[k].visible = visible
+        v.sent.update(want)
+
+
+_UNSENT = object()
+
+
+def _pose_key(pq) -> tuple | None:
+    """A drawn pose as compared between updates: 0.1 mm and 1e-4 in the quaternion (0.01 deg), finer
+    than the view shows."""
+    if pq is None:
+        return None
+    return tuple(np.round(np.concatenate([pq[0], pq[1]]), 4).tolist())

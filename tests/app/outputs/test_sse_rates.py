@@ -21,12 +21,12 @@ class _Runtime:
         self.built["detections"] += 1
         return {"detections": []}
 
-    def snapshot(self):
+    def imu_record(self):
         self.built["imu"] += 1
-        return {"imu": {"t_ns": 0}}
+        return {"t_ns": 0}
 
     def refresh_fused(self):
-        return {"position": [0.0, 0.0, 0.0]}
+        return True
 
     def pose_payload(self):
         self.built["pose"] += 1
