@@ -16,6 +16,7 @@ log = logging.getLogger(__name__)
 # not bounded, the shortest is 1/rate. 10 + 10 + 5 + 1 = 26 messages/s at most.
 DEFAULT_RATES_HZ: dict[str, float] = {"pose": 10.0, "imu": 10.0, "detections": 5.0, "status": 1.0}
 KEEPALIVE_S = 5.0  # a comment line this often finds clients that left while nothing happens
+IDLE_WAIT_S = 0.25  # a stream with nothing to send looks at its end time and ``stop`` this often
 
 
 class StreamLimitReached(Exception):
@@ -145,14 +146,16 @@ def mjpeg_response(render: Callable[[], bytes | None], wait_frame: Callable, *, 
     def parts():
         last_seq, t_sent, t0 = 0, 0.0, time.monotonic()
         while not (max_s and time.monotonic() - t0 > max_s):
+            # Sleep out the rate first, then take the newest frame: one wake-up a sent frame, not
+            # one at every camera frame of a stream slower than the camera.
+            wait = 1.0 / fps - (time.monotonic() - t_sent)
+            if wait > 0:
+                time.sleep(wait)
             got = wait_frame(last_seq, timeout=0.5)
             if got is not None:
                 last_seq = got[0]
             elif time.monotonic() - t_sent < MJPEG_RESEND_S:
                 continue
-            wait = 1.0 / fps - (time.monotonic() - t_sent)
-            if wait > 0:
-                time.sleep(wait)
             try:
                 jpg = render()
             except Exception:  # noqa: BLE001 - a stream must never take the server down
@@ -251,9 +254,9 @@ def sse_events(
             now = time.monotonic()
             if max_duration_s is not None and now - t_start > max_duration_s:
                 return
-            # Wake at the earliest time a pending message may go out.
+            # Wake at the earliest time a pending message may go out (a new message wakes it anyway).
             due = [last_sent[n] + min_gap[n] for n in pending]
-            timeout = 0.05 if not due else max(0.0, min(min(due) - now, 0.05))
+            timeout = IDLE_WAIT_S if not due else max(0.0, min(min(due) - now, IDLE_WAIT_S))
             item = sub.get(timeout)
             if item is not None:
                 name, payload = item
