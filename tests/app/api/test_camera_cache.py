@@ -12,7 +12,8 @@ from app.api.camera import JpegCache
 
 class _Runtime:
     def pose_payload(self) -> dict:
-        return {"fused": {"position": [0.1, 0.2, 0.3], "rpy_deg": [1.0, 2.0, 3.0]}, "tag": None, "truth": None}
+        fused = {"position": [0.1, 0.2, 0.3], "rpy_deg": [1.0, 2.0, 3.0]}
+        return {"fused": fused, "tag": None, "truth": None}
 
 
 def _frame(seq: int):
