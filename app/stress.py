@@ -16,7 +16,11 @@ Each frame is scored against the simulator's ground truth (carried by the frames
 filter's own covariance at the frame: position RMSE and max, NEES (3 dof), the share of
 frames beyond the 3-sigma region, the largest error while the filter says ``tracking``, the
 reinitialisations and why. The recording then goes through the replay path offline, as fast
-as it goes, for the ratio of the two RMSEs (target: live within 1.5 x replay). The IMU stream
+as it goes, twice: as recorded, and with the IMU holes the injected stalls left in the live
+stream cut out of it too. The second is the reference of the ratio (target: live within 1.5 x
+replay): a hole in the IMU costs what physics says wherever it is processed (inside a tag
+outage, a velocity error grows through it), so only the same holes leave the CPU's and the
+live path's share in the ratio; the first ratio is reported beside it. The IMU stream
 is scored too: the rate received, the gaps, and the stamping error against the emulator's true
 sample times.
 """
@@ -271,11 +275,14 @@ def run_live(opts: StressOptions, recording: Path) -> dict:
         scores.reinit_reason = lambda: (runtime.status().get("filter") or {}).get("reinit_reason")
         stop = threading.Event()
 
+        stalls: list[tuple[int, float]] = []  # (samples received when it began, its length)
+
         def inject_gaps() -> None:
             for i, g in enumerate(opts.gaps_s):
                 if stop.wait(opts.duration_s * (i + 1) / (len(opts.gaps_s) + 1)):
                     return
                 log.info("stress: IMU gap of %.0f ms", g * 1e3)
+                stalls.append((len(tap.imu_t_ns), g))
                 rig.emulator.stall(g)
 
         injector = threading.Thread(target=inject_gaps, name="stress-gaps", daemon=True)
@@ -306,11 +313,31 @@ def run_live(opts: StressOptions, recording: Path) -> dict:
                                                    "chip_clock")}},
         "frames_hz": status.get("rates", {}).get("frames_hz"),
         "filter_counts": (status.get("filter") or {}).get("counts"),
+        "injected_holes_ns": injected_holes(tap.imu_t_ns, stalls),
     }
 
 
-def run_replay(recording: Path) -> dict:
-    """The recording replayed offline as fast as it goes, as ``seapose replay`` runs it."""
+def injected_holes(t_ns: list[int], stalls: list[tuple[int, float]]) -> list[tuple[int, int]]:
+    """The interval of the received IMU stream each injected stall left empty.
+
+    ``stalls`` holds, per stall, how many samples had been received when it began and its
+    length; its hole is the first interval of at least half that length from there on (the
+    samples already on the wire arrive first). The stamps are the recording's clock (the
+    simulated rig's), so a hole applies to the recording as it stands."""
+    t = np.asarray(t_ns, np.int64)
+    holes = []
+    for k, g in stalls:
+        d = np.diff(t[max(k - 2, 0):])
+        i = np.flatnonzero(d >= 0.5 * g * 1e9)
+        if i.size:
+            j = max(k - 2, 0) + int(i[0])
+            holes.append((int(t[j]), int(t[j + 1])))
+    return holes
+
+
+def run_replay(recording: Path, holes: list[tuple[int, int]] = ()) -> dict:
+    """The recording replayed offline as fast as it goes, as ``seapose replay`` runs it,
+    without the IMU samples strictly inside ``holes`` ((start, end) ns)."""
     from core.samples import Frame
     from drivers.recording.replay import ReplayRig
     from fusion.pipeline import Pipeline
@@ -324,7 +351,7 @@ def run_replay(recording: Path) -> dict:
         for ev in rig.events():
             if isinstance(ev, Frame):
                 scores.on_frame(ev, pipe.process_frame(ev))
-            else:
+            elif not any(a < ev.t_ns < b for a, b in holes):
                 imu_t.append(int(ev.t_ns))
                 pipe.process_imu(ev)
                 scores.on_imu(ev)
@@ -348,7 +375,11 @@ def run_stress(opts: StressOptions | None = None) -> dict:
         out["live"] = run_live(opts, recording)
         if opts.replay:
             out["replay"] = run_replay(recording)
-            lr, rr = out["live"]["position_rmse_m"], out["replay"]["position_rmse_m"]
-            out["live_to_replay_rmse"] = round(lr / rr, 3) if lr is not None and rr else None
+            out["replay_same_holes"] = run_replay(recording, out["live"]["injected_holes_ns"])
+            lr = out["live"]["position_rmse_m"]
+            for key, ref in (("live_to_replay_rmse", "replay_same_holes"),
+                             ("live_to_clean_replay_rmse", "replay")):
+                rr = out[ref]["position_rmse_m"]
+                out[key] = round(lr / rr, 3) if lr is not None and rr else None
             out["target"] = {"live_to_replay_rmse_max": 1.5, "reinit_from_cpu": 0}
     return out

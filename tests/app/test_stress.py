@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 from app.commands import bench
-from app.stress import StressOptions, cpu_burners, imu_stream_stats, run_stress
+from app.stress import StressOptions, cpu_burners, imu_stream_stats, injected_holes, run_stress
 
 SCORE_FIELDS = ("frames", "frames_with_estimate", "tags_in_view_fraction", "position_rmse_m",
                 "position_max_m", "nees_position_mean", "nees_position_median", "beyond_3sigma_fraction",
@@ -45,7 +45,7 @@ def test_bad_stress_arguments_are_a_reported_error(capsys):
 def test_short_stress_run_reports_every_field():
     out = run_stress(StressOptions(duration_s=4.0, burners=1, gaps_s=(0.05,)))
     json.dumps(out)
-    for part in ("live", "replay"):
+    for part in ("live", "replay", "replay_same_holes"):
         for k in SCORE_FIELDS:
             assert k in out[part], (part, k)
         # on a busy host the chip may still be booting for all of a short live run
@@ -61,3 +61,18 @@ def test_short_stress_run_reports_every_field():
     assert live["imu"]["source"]["stamping"] == "chip"
     assert "live_to_replay_rmse" in out and out["target"]["live_to_replay_rmse_max"] == 1.5
     assert out["replay"]["imu"]["rate_hz"] == pytest.approx(100.0, rel=0.01)
+    # the reference carries the holes the injected stall left in the live stream, nothing else
+    holes = live["injected_holes_ns"]
+    assert len(holes) <= 1 and "live_to_clean_replay_rmse" in out
+    dropped = out["replay"]["imu"]["samples"] - out["replay_same_holes"]["imu"]["samples"]
+    assert abs(dropped - sum(round((b - a) / 1e7) - 1 for a, b in holes)) <= len(holes)  # 100 Hz
+
+
+def test_injected_holes_are_the_intervals_the_stalls_left():
+    t = [i * 10_000_000 for i in range(100)]
+    t = t[:30] + t[50:80] + t[92:]  # a 200 ms hole after sample 29, a 120 ms one after 79
+    # stalls began with 29 and 59 samples received (the wire still held a sample or two)
+    holes = injected_holes(t, [(29, 0.2), (59, 0.12)])
+    assert holes == [(290_000_000, 500_000_000), (790_000_000, 920_000_000)]
+    assert injected_holes(t, [(95, 0.3)]) == []  # no hole after it: none reported
+    assert injected_holes([], [(0, 0.1)]) == []

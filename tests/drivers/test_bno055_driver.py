@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -339,6 +342,11 @@ def test_driver_against_an_emulator_in_its_own_process():
             bno.read_sample()
         emu.set_faults(garbage_rate=0.0)
         assert emu.stats["garbage_sent"] > 0
+        # the chip stands in for hardware: above the host's priority where that may be raised
+        from drivers.bno055.emulator.proxy import CHIP_NICE
+        probe = f"import os; os.setpriority(os.PRIO_PROCESS, 0, {CHIP_NICE})"
+        may = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+        assert emu.stats["nice"] == (CHIP_NICE if may else os.getpriority(os.PRIO_PROCESS, 0))
         with pytest.raises(RuntimeError, match="no fault switch"):
             emu.set_faults(sideways=1.0)
         emu.reset_chip()

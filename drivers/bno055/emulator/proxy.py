@@ -26,6 +26,12 @@ from drivers.bno055.emulator.pty_transport import Bno055Emulator
 
 log = logging.getLogger(__name__)
 
+# The child stands in for hardware, which no load on the host slows: it asks for a priority
+# above the IMU reader's (nice -10), so a stress run starves the host under test, not the chip
+# (at nice 0 beside two CPU burners and other work it stepped at 53 Hz instead of 100).
+CHIP_NICE = -15
+
+
 def _resolve(spec: str):
     """``"package.module:function"`` -> the function."""
     mod, _, name = spec.partition(":")
@@ -44,6 +50,11 @@ def child_main() -> int:
         sys.stdout.flush()
 
     logging.basicConfig(level=logging.WARNING, format="emulator %(levelname)s %(name)s: %(message)s")
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, CHIP_NICE)
+    except OSError as e:  # no CAP_SYS_NICE: the chip competes with the host (stats say so)
+        log.warning("emulated chip left at nice %d (%s): a busy host can starve it",
+                    os.getpriority(os.PRIO_PROCESS, 0), e.strerror or e)
     try:
         setup = json.loads(sys.stdin.readline())
         motion = _resolve(setup["motion"])(*setup.get("motion_args", [])) if setup.get("motion") else None
@@ -65,7 +76,7 @@ def child_main() -> int:
                 break
             try:
                 if method == "stats":
-                    value = dict(emu.stats)
+                    value = {**emu.stats, "nice": os.getpriority(os.PRIO_PROCESS, 0)}
                 elif method == "set_faults":
                     value = emu.set_faults(**args[0])
                 elif method == "reconnect":
@@ -152,7 +163,7 @@ class EmulatorProcess:
 
     @property
     def stats(self) -> dict:
-        """The child emulator's counters (a copy)."""
+        """The child emulator's counters (a copy), and ``nice``: the child's niceness."""
         return self._call("stats")
 
     def set_faults(self, **switches) -> None:
