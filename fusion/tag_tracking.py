@@ -17,15 +17,16 @@ same frame to a whole-frame search, unless the last whole-frame search did not f
 
 A region's cost is its tag's, not its pixels' (the segmentation of the tag's own cells: 1-2 ms
 a region at full resolution on the development host, 0.15 ms on a flat crop), so a region whose
-tag is predicted large (``large_tag_px`` on its shortest side) is searched at
-``large_tag_decimate`` with the library's edge refinement on the full-resolution image: on 462
-regions of the 40 s tank recording, around the true pose, that halves the region's cost and
-leaves the corners 0.064 px RMS from the truth (0.059 at full resolution; README, "Fitting the
-Pi 4"). Murky water is
-different: a faint tag that full resolution finds is often lost decimated. So a region whose
-tag the decimated search misses is searched again at full resolution in the same frame, and
-that tag keeps full-resolution regions for ``full_res_hold_frames`` frames: detection finds
-what full resolution finds, at the decimated cost where the water allows it.
+tag is predicted large is searched decimated, with the library's edge refinement on the
+full-resolution image, on a ladder by size (``decimate_ladder``): on the 40 s tank recording,
+around the true pose, decimate 2 halves a region's cost and leaves the corners 0.064 px RMS
+from the truth (0.059 at full resolution), and decimate 3 on tags of 40 px and more costs 0.7
+of decimate 2 with the same corners (0.074 px; README, "Fitting the Pi 4"). Murky water is
+different: a faint tag that full resolution finds is often lost decimated (on ``turbid`` a
+40-47 px tag was found in 26 % of its regions at decimate 3, 92 % at 2). So a region whose tag a
+rung misses is searched again on the next, finer rung in the same frame, down to full
+resolution, and that tag starts on the finer rung for ``full_res_hold_frames`` frames:
+detection finds what full resolution finds, at the decimated cost where the water allows it.
 """
 
 from __future__ import annotations
@@ -68,13 +69,13 @@ class TrackingOptions:
         Regions covering more than this fraction of the frame: search the whole frame instead.
     region_decimate : float
         ``quad_decimate`` of the region searches (1.0: full resolution).
-    large_tag_px : float
-        A tag predicted at least this long on its shortest side, px, is searched ...
-    large_tag_decimate : float
-        ... at this ``quad_decimate`` (no larger than ``region_decimate``: every region at
-        ``region_decimate``); if that misses it, again at ``region_decimate``.
+    decimate_ladder : tuple of (float, float)
+        ``(min_side_px, quad_decimate)`` rungs, coarsest first: a tag predicted at least
+        ``min_side_px`` on its shortest side is searched at that ``quad_decimate`` first, and on
+        each finer rung in turn (then ``region_decimate``) while it is missed. Rungs no coarser
+        than ``region_decimate`` are ignored; () searches every region at ``region_decimate``.
     full_res_hold_frames : int
-        A tag the decimated search missed is searched at ``region_decimate`` for this many frames.
+        A tag a rung missed starts on the next finer rung for this many frames.
     enhance : bool
         Search a predicted tag's region again, contrast-stretched (CLAHE), when it is missing.
     """
@@ -88,8 +89,7 @@ class TrackingOptions:
     sigma_margin: float = 3.0
     max_area_frac: float = 0.5
     region_decimate: float = 1.0
-    large_tag_px: float = 32.0
-    large_tag_decimate: float = 2.0
+    decimate_ladder: tuple[tuple[float, float], ...] = ((40.0, 3.0), (32.0, 2.0))
     full_res_hold_frames: int = 30
     enhance: bool = True
 
@@ -98,11 +98,14 @@ class TrackingOptions:
             raise ValueError(f"TrackingOptions.full_every must be >= 1, got {self.full_every}")
         if not (self.max_sigma_m > 0 and self.max_sigma_rad > 0 and self.margin_frac >= 0
                 and self.sigma_margin >= 0 and self.margin_px >= 0 and 0 < self.max_area_frac <= 1
-                and self.region_decimate >= 1 and self.large_tag_decimate >= 1 and self.large_tag_px > 0
-                and self.full_res_hold_frames >= 0):
-            raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad, large_tag_px > 0, margins >= 0, "
-                             "0 < max_area_frac <= 1, region_decimate, large_tag_decimate >= 1, "
-                             "full_res_hold_frames >= 0")
+                and self.region_decimate >= 1 and self.full_res_hold_frames >= 0):
+            raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad > 0, margins >= 0, "
+                             "0 < max_area_frac <= 1, region_decimate >= 1, full_res_hold_frames >= 0")
+        rungs = list(self.decimate_ladder)
+        if any(not (side > 0 and d >= 1) for side, d in rungs) or any(
+                not (a[0] > b[0] and a[1] > b[1]) for a, b in zip(rungs, rungs[1:], strict=False)):
+            raise ValueError("TrackingOptions.decimate_ladder: (min_side_px > 0, quad_decimate >= 1) "
+                             f"rungs, both strictly decreasing; got {self.decimate_ladder}")
 
 
 @dataclass
@@ -113,8 +116,8 @@ class TrackingStats:
     researched: int = 0  # frames searched whole after their regions missed a predicted tag
     enhanced: int = 0  # regions searched again contrast-stretched
     recovered: int = 0  # tags found by that second search
-    decimated: int = 0  # regions searched at large_tag_decimate
-    retried: int = 0  # ... of which searched again at region_decimate (their tag missed)
+    decimated: int = 0  # regions searched first on a rung of the decimation ladder
+    retried: int = 0  # searches again on a finer rung (their tag missed)
 
     def to_dict(self) -> dict:
         return {"frames": self.frames, "full_frames": self.full, "regions": self.regions,
@@ -147,11 +150,12 @@ class TrackingDetector:
         self.region_detector = (self.detector if same else
                                 TagDetector(replace(options, quad_decimate=self.tracking.region_decimate)))
         t = self.tracking
-        self.large_detector: TagDetector | None = None  # None: every region at region_decimate
-        if t.large_tag_decimate > t.region_decimate:
-            self.large_detector = (self.detector if options.quad_decimate == t.large_tag_decimate else
-                                   TagDetector(replace(options, quad_decimate=t.large_tag_decimate)))
-        self._full_res_until: dict[int, int] = {}  # tag id -> frame count up to which it is not decimated
+        # (min side, detector) per rung coarser than the regions' own decimation, coarsest first
+        self.rungs: list[tuple[float, TagDetector]] = [
+            (side, self.detector if options.quad_decimate == d else
+             TagDetector(replace(options, quad_decimate=d)))
+            for side, d in t.decimate_ladder if d > t.region_decimate]
+        self._held: dict[int, tuple[int, int]] = {}  # tag id -> (first rung to try, until frame count)
         self._clahe = cv2.createCLAHE(clipLimit=4.0, tileGridSize=(2, 2))
         self.camera = camera
         self._ids = np.array([t.id for t in tagmap.tags], dtype=int)
@@ -199,21 +203,26 @@ class TrackingDetector:
                         ) -> dict[int, Detection]:
         found: dict[int, Detection] = {}
         n = self.stats.frames
-        large = self.large_detector
+        rungs = self.rungs
         for tag_id, (x0, y0, x1, y1), side in zip(ids, boxes, sides, strict=True):
             self.stats.regions += 1
             crop = gray[y0:y1, x0:x1]
-            if (large is not None and side >= self.tracking.large_tag_px
-                    and self._full_res_until.get(tag_id, 0) < n):
+            first = next((i for i, (min_side, _) in enumerate(rungs) if side >= min_side), len(rungs))
+            held = self._held.get(tag_id)
+            if held is not None and held[1] >= n:
+                first = max(first, held[0])
+            if first < len(rungs):
                 self.stats.decimated += 1
-                dets = large.detect(crop, offset=(x0, y0))
+            for i in range(first, len(rungs)):
+                dets = rungs[i][1].detect(crop, offset=(x0, y0))
                 if any(d.id == tag_id for d in dets):
                     _keep_best(found, dets)
-                    continue
-                # missed decimated (faint, blurred): full resolution now and for a while
+                    break
+                # missed on this rung (faint, blurred): the finer one now, and first for a while
                 self.stats.retried += 1
-                self._full_res_until[tag_id] = n + self.tracking.full_res_hold_frames
-            _keep_best(found, self.region_detector.detect(crop, offset=(x0, y0)))
+                self._held[tag_id] = (i + 1, n + self.tracking.full_res_hold_frames)
+            else:
+                _keep_best(found, self.region_detector.detect(crop, offset=(x0, y0)))
         if self.tracking.enhance:
             for tag_id, (x0, y0, x1, y1) in zip(ids, boxes, strict=True):
                 if tag_id in found:

@@ -130,7 +130,8 @@ def test_an_unexpected_tag_does_not_hide_a_missing_one(sim_rig):
                 return []  # the whole-frame search
             return [Detection(next(calls), c, c.mean(axis=0), 0, 100.0)]
 
-    track.detector = track.region_detector = track.large_detector = _OtherIds()
+    track.detector = track.region_detector = _OtherIds()
+    track.rungs = [(side, _OtherIds()) for side, _ in track.rungs]
     track.detect(f.gray, f.T_world_cam_true, 0.001)
     assert track.stats.researched == 1 and track.stats.full == 1
 

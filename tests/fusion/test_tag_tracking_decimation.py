@@ -38,7 +38,7 @@ def test_large_tags_are_searched_decimated_with_corners_at_the_truth(sim_rig):
     cam = rig.calibration.camera
     decimated = TrackingDetector(opts, rig.tagmap, cam, TrackingOptions(full_every=10**6))
     full_res = TrackingDetector(opts, rig.tagmap, cam,
-                                TrackingOptions(full_every=10**6, large_tag_decimate=1.0))
+                                TrackingOptions(full_every=10**6, decimate_ladder=()))
     found_d, err_d = _errors(rig, frames, decimated)
     found_f, err_f = _errors(rig, frames, full_res)
     assert found_d == found_f and len(err_d) >= 4 * 20
@@ -55,9 +55,10 @@ def test_small_tags_stay_at_full_resolution(sim_rig):
     rig, frames = _frames(sim_rig, 2, 0.5)
     opts = PipelineOptions().detector
     cam = rig.calibration.camera
-    small = TrackingDetector(opts, rig.tagmap, cam, TrackingOptions(full_every=10**6, large_tag_px=1e6))
+    small = TrackingDetector(opts, rig.tagmap, cam,
+                             TrackingOptions(full_every=10**6, decimate_ladder=((1e6, 2.0),)))
     full_res = TrackingDetector(opts, rig.tagmap, cam,
-                                TrackingOptions(full_every=10**6, large_tag_decimate=1.0))
+                                TrackingOptions(full_every=10**6, decimate_ladder=()))
     for f in frames[::5]:
         a = small.detect(f.gray, f.T_world_cam_true, 0.002)
         b = full_res.detect(f.gray, f.T_world_cam_true, 0.002)
@@ -72,11 +73,12 @@ def test_a_tag_missed_decimated_is_searched_at_full_resolution_now_and_for_a_whi
     f = frames[0]
     hold = 3
     track = TrackingDetector(PipelineOptions().detector, rig.tagmap, rig.calibration.camera,
-                             TrackingOptions(full_every=10**6, full_res_hold_frames=hold))
+                             TrackingOptions(full_every=10**6, full_res_hold_frames=hold,
+                                             decimate_ladder=((32.0, 2.0),)))
     reference = {d.id: d for d in track.detect(f.gray, f.T_world_cam_true, 0.002)}
     assert len(reference) >= 2 and track.stats.retried == 0
     faint = min(reference)
-    real = track.large_detector
+    (min_side, real), = track.rungs
 
     class _LosesOneTag:
         """The decimated search, blind to one tag (as murky water makes a faint tag)."""
@@ -86,7 +88,7 @@ def test_a_tag_missed_decimated_is_searched_at_full_resolution_now_and_for_a_whi
         def detect(self, gray, offset=(0, 0)):
             return [d for d in real.detect(gray, offset) if d.id != faint]
 
-    track.large_detector = _LosesOneTag()
+    track.rungs = [(min_side, _LosesOneTag())]
     n_regions = len(reference)
     before = track.stats.decimated
     got = {d.id: d for d in track.detect(f.gray, f.T_world_cam_true, 0.002)}
@@ -104,9 +106,49 @@ def test_a_tag_missed_decimated_is_searched_at_full_resolution_now_and_for_a_whi
     assert track.stats.retried == 2
 
 
+def test_a_tag_missed_on_the_coarsest_rung_is_found_on_the_next(sim_rig):
+    rig, frames = _frames(sim_rig, 2, 0.5)
+    f = frames[0]
+    hold = 2
+    ladder = ((1.0, 3.0), (0.5, 2.0))  # every tag starts at decimate 3
+    track = TrackingDetector(PipelineOptions().detector, rig.tagmap, rig.calibration.camera,
+                             TrackingOptions(full_every=10**6, full_res_hold_frames=hold,
+                                             decimate_ladder=ladder))
+    reference = {d.id: d for d in track.detect(f.gray, f.T_world_cam_true, 0.002)}
+    faint = min(reference)
+    (s3, d3), (s2, d2) = track.rungs
+    assert (d3.options.quad_decimate, d2.options.quad_decimate) == (3.0, 2.0)
+    calls = []
+
+    class _Spy:
+        def __init__(self, real, blind):
+            self.real, self.blind, self.options = real, blind, real.options
+
+        def detect(self, gray, offset=(0, 0)):
+            calls.append(self.options.quad_decimate)
+            return [d for d in self.real.detect(gray, offset) if d.id not in self.blind]
+
+    track.rungs = [(s3, _Spy(d3, {faint})), (s2, _Spy(d2, set()))]
+    track.region_detector = _Spy(track.region_detector, set())
+    retried = track.stats.retried
+    got = {d.id: d for d in track.detect(f.gray, f.T_world_cam_true, 0.002)}
+    # found on the second rung in the same frame: one search at decimate 2, none at full resolution
+    assert set(got) == set(reference) and track.stats.retried == retried + 1
+    assert sorted(calls) == [2.0] + [3.0] * len(reference)
+    assert np.abs(got[faint].corners_px - _truth_corners(rig, f, faint)).max() < 0.5
+    # held on the second rung for ``hold`` frames: no search of it at decimate 3 meanwhile
+    for _ in range(hold):
+        calls.clear()
+        track.detect(f.gray, f.T_world_cam_true, 0.002)
+        assert sorted(calls) == [2.0] + [3.0] * (len(reference) - 1)
+
+
 def test_decimation_options_validate():
     import pytest
 
-    for bad in ({"large_tag_decimate": 0.5}, {"large_tag_px": 0.0}, {"full_res_hold_frames": -1}):
+    for bad in ({"decimate_ladder": ((32.0, 0.5),)}, {"decimate_ladder": ((0.0, 2.0),)},
+                {"decimate_ladder": ((32.0, 2.0), (40.0, 3.0))},
+                {"decimate_ladder": ((40.0, 2.0), (32.0, 2.0))},
+                {"full_res_hold_frames": -1}):
         with pytest.raises(ValueError):
             TrackingOptions(**bad)
