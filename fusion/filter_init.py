@@ -39,7 +39,8 @@ class InitialisationMixin:
         if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
             return FrameUpdate(t_cam_ns, False, f"{prefix}: ambiguous single tag", n_tags=1,
                                latency_s=latency)
-        if tag_pose.reproj_rms_px > o.init_max_reproj_px:
+        widen = self._fix_widening(tag_pose)
+        if widen is None:
             return FrameUpdate(t_cam_ns, False, f"{prefix}: reprojection {tag_pose.reproj_rms_px:.1f} px",
                                n_tags=tag_pose.n_tags, latency_s=latency)
         k = bisect.bisect_right(self._times, t) - 1
@@ -56,7 +57,7 @@ class InitialisationMixin:
         ab = old.accel_bias if sane else None
         ka = old.accel_gain if sane else None
         x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka)
-        P = self._initial_covariance(x, tag_pose)
+        P = self._initial_covariance(x, tag_pose, widen)
         if o.init_gravity_align:
             x, P = self._gravity_align(x, P, k)
         # Drop everything up to the new entry: its states (if any) belong to the old estimate.
@@ -79,6 +80,11 @@ class InitialisationMixin:
         self._first_fail_t = None
         self._last_accept_t = t
         self._counts["accepted"] += 1
+        if widen > 1.0:
+            log.warning("%s from %d tags that fit no one pose (%.1f px RMS): the tag map looks off by "
+                        "centimetres, its covariance widened %.0f x; survey the tag field (seapose survey)",
+                        "reinitialised" if reinit else "initialised", tag_pose.n_tags, tag_pose.reproj_rms_px,
+                        widen)
         if reinit:
             self._reinit_count += 1
             self._reinit_reason = why
@@ -89,11 +95,33 @@ class InitialisationMixin:
                            4 * tag_pose.n_tags, float(tag_pose.reproj_rms_px), float("nan"), float("nan"),
                            True, 0, latency, self._entry_estimate(e))
 
-    def _initial_covariance(self, x: NominalState, tag_pose) -> np.ndarray:
+    def _fix_widening(self, tag_pose) -> float | None:
+        """How many times a fix's 1-sigma is widened to initialise from it, or None: refused.
+
+        A fix whose corners fit its pose within ``init_max_reproj_px`` is taken as it is (1). Up to
+        ``inconsistent_fix_max_reproj_px``, a fix of at least ``inconsistent_fix_min_tags`` tags is
+        taken widened: each of its tags fits, no one pose fits them all, which is a map off by
+        centimetres (a tape-measured one), not a false tag (the tag pose drops a tag the others
+        disagree with). Refusing it left a lost filter metres off for seconds on the simulated
+        ``survey`` map (tags off by up to 5 cm and 3 deg) while that fix was 6 cm from the truth.
+        Widened by its misfit over the pixel sigma its covariance assumes, twice: a map error
+        moves a tag's four corners together, so four corners weigh as one.
+        """
+        o = self.options
+        if tag_pose is None:
+            return None
+        rms = float(tag_pose.reproj_rms_px)
+        if rms <= o.init_max_reproj_px:
+            return 1.0
+        if tag_pose.n_tags >= o.inconsistent_fix_min_tags and rms <= o.inconsistent_fix_max_reproj_px:
+            return max(1.0, 2.0 * rms / max(o.pixel_sigma_px, 1.0))
+        return None
+
+    def _initial_covariance(self, x: NominalState, tag_pose, widen: float = 1.0) -> np.ndarray:
         o = self.options
         P = np.zeros((DIM, DIM))
         R_ic = self._T_imu_cam.R
-        C = np.asarray(tag_pose.cov_cam, float) * max(o.pixel_sigma_px, 1.0) ** 2
+        C = np.asarray(tag_pose.cov_cam, float) * (widen * max(o.pixel_sigma_px, 1.0)) ** 2
         C_th = R_ic @ C[:3, :3] @ R_ic.T  # dtheta_imu = R_imu_cam dtheta_cam
         Jt = x.R_world_imu @ skew(self._T_imu_cam.t)
         C_p = C[3:, 3:] + Jt @ C_th @ Jt.T
@@ -141,7 +169,8 @@ class InitialisationMixin:
         agrees with the prediction at ``e`` (a state lost to its covariance agrees with anything;
         without ``e``, a state that diverged, a single tag is never enough)."""
         o = self.options
-        if tag_pose is None or tag_pose.reproj_rms_px > o.init_max_reproj_px:
+        widen = self._fix_widening(tag_pose)
+        if widen is None:
             return False
         if tag_pose.n_tags > 1:
             return True

@@ -70,7 +70,11 @@ class FilterOptions:
         waits for several tags or for the state to be lost (a far single tag's two IPPE poses
         are often within noise of each other, and the wrong one is a metre off).
     init_max_reproj_px : float
-        A tag pose initialises only if its reprojection RMS is below this, px.
+        A tag pose initialises only if its reprojection RMS is below this, px ...
+    inconsistent_fix_max_reproj_px : float
+        ... or, with at least ``inconsistent_fix_min_tags`` tags, below this, its covariance
+        widened by its misfit (a map off by centimetres: each tag fits, no one pose fits all).
+    inconsistent_fix_min_tags : int
     init_sigma_velocity : float
         1-sigma of the velocity at initialisation, m/s (it starts at zero).
     init_gravity_align : bool
@@ -119,6 +123,8 @@ class FilterOptions:
     init_max_ambiguity: float = 0.3
     reinit_max_ambiguity: float = 0.3
     init_max_reproj_px: float = 3.0
+    inconsistent_fix_max_reproj_px: float = 12.0
+    inconsistent_fix_min_tags: int = 3
     init_sigma_velocity: float = 0.5
     init_gravity_align: bool = True
     divergence_frames: int = 10
@@ -146,12 +152,13 @@ class FilterOptions:
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
                      "tracking_timeout_s", "tracking_sigma_m", "lost_sigma_m", "attitude_sigma_rad",
                      "attitude_rate_hz", "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px",
-                     "divergence_s", "gap_accel_sigma", "gap_rate_sigma"):
+                     "inconsistent_fix_max_reproj_px", "divergence_s", "gap_accel_sigma", "gap_rate_sigma"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterOptions.{name} must be > 0, got {v!r}")
-        if self.max_iterations < 1 or self.divergence_frames < 1:
-            raise ValueError("max_iterations and divergence_frames must be >= 1")
+        if self.max_iterations < 1 or self.divergence_frames < 1 or self.inconsistent_fix_min_tags < 2:
+            raise ValueError("max_iterations and divergence_frames must be >= 1, "
+                             "inconsistent_fix_min_tags >= 2")
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("noise", "consistency")}

@@ -225,6 +225,37 @@ def test_a_single_tag_that_disagrees_with_the_prediction_does_not_reinitialise()
     assert f._good_fix(replace(one, tag_ids=(1, 2)), None)
 
 
+def test_a_fix_whose_tags_fit_no_one_pose_initialises_widened():
+    """A map off by centimetres: every tag fits, no one pose fits them all. Such a fix of several
+    tags (re)initialises the filter with its covariance widened by its misfit; a worse misfit,
+    or too few tags, is refused as before."""
+    sc = Scenario(duration_s=2.0, seed=4)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext, FilterOptions(pixel_sigma_px=0.5))
+    run_filter(f, events)
+    _, t_ns, dets, tp, _ = next(ev for ev in reversed(events) if ev[0] == "frame")
+    three = replace(tp, tag_ids=(1, 2, 3), reproj_rms_px=1.0)
+    assert f._fix_widening(three) == 1.0
+    assert f._fix_widening(replace(three, reproj_rms_px=7.0)) == pytest.approx(14.0)  # 2 x 7 px / 1 px
+    assert f._fix_widening(replace(three, reproj_rms_px=13.0)) is None
+    assert f._fix_widening(replace(three, tag_ids=(1, 2), reproj_rms_px=7.0)) is None
+    assert f._good_fix(replace(three, reproj_rms_px=7.0), None)
+    assert not f._good_fix(replace(three, tag_ids=(1, 2), reproj_rms_px=7.0), None)
+    P1 = f._initial_covariance(f._hist[-1].x, three)
+    P7 = f._initial_covariance(f._hist[-1].x, three, f._fix_widening(replace(three, reproj_rms_px=7.0)))
+    # the fix's own part of the position covariance grows 14^2 times (a 5 mm floor is added to both)
+    from fusion.state import P_SL
+
+    fix = np.trace(P1[P_SL, P_SL]) - 3 * 0.005**2
+    assert np.trace(P7[P_SL, P_SL]) - 3 * 0.005**2 == pytest.approx(196 * fix, rel=0.05)
+    g = PoseFilter(cam, tm, ext, FilterOptions(pixel_sigma_px=0.5))
+    up = g._initialize(g._offset_ns + t_ns, replace(three, reproj_rms_px=7.0), t_ns, 0.0, reinit=False)
+    assert up.accepted and up.reason == "initialized"
+    up = PoseFilter(cam, tm, ext, FilterOptions(pixel_sigma_px=0.5))._initialize(
+        t_ns, replace(three, reproj_rms_px=13.0), t_ns, 0.0, reinit=False)
+    assert not up.accepted and "reprojection 13.0 px" in up.reason
+
+
 def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
     """A BNO055's ~1 % scale-factor and cross-axis errors act on gravity as a bias that moves with
     every turn. With the gain states the filter learns them while tags are in view and coasts
