@@ -36,6 +36,7 @@ from fusion.filter_types import (
     FrameUpdate,
     FusedEstimate,
 )
+from fusion.map_misfit import MapMisfit
 from fusion.propagate import propagate_nominal, readings_at
 from fusion.state import P_SL, NominalState
 from fusion.update_attitude import YawOffsetEstimator, attitude_update
@@ -77,6 +78,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         self._consecutive_fail = 0
         self._first_fail_t: int | None = None
         self._monitor = ConsistencyMonitor(o.consistency)
+        self._misfit = MapMisfit(tagmap, camera, o.map_misfit)
         self._needs_reinit: str | None = None
         self._reinit_count = 0
         self._reinit_reason: str | None = None
@@ -163,7 +165,8 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         """
         self._counts["frames"] += 1
         t = int(t_ns) + self._offset_ns
-        obs = corner_observations(detections, self.tagmap)
+        self._misfit.add(t, tag_pose)
+        obs = self._misfit.widen(corner_observations(detections, self.tagmap))
         latency = (self._hist[-1].t_ns - t) * 1e-9 if self._hist else float("nan")
         if not self._initialized:
             up = self._initialize(t, tag_pose, int(t_ns), latency, reinit=False)
@@ -241,7 +244,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, noise,
                                     o.gate_probability, o.max_iterations)
         if res.accepted:
-            e.x, e.P = res.x, res.P
+            e.x, e.P = res.x, self._misfit.floor(res.P, P_SL, res.n_tags)
         return res
 
 

@@ -68,6 +68,7 @@ class FilterStatusMixin:
             "initialized": self._initialized,
             "t_ns": None if est is None else int(est.t_ns),
             "consistency": self._monitor.status(),
+            "map_misfit": self._misfit.status(),
             "counts": dict(self._counts),
             "consecutive_gate_failures": self._consecutive_fail,
             "reinit_count": self._reinit_count,

@@ -14,6 +14,7 @@ import numpy as np
 
 from core.geometry import Pose
 from fusion.consistency import ConsistencyOptions
+from fusion.map_misfit import MapMisfitOptions
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, KA_SL, V_SL, estimate_document
 
@@ -95,6 +96,8 @@ class FilterOptions:
         Largest 1-sigma position after which the state is "lost".
     consistency : ConsistencyOptions
         The innovation monitor that scales the pixel noise to what the images show.
+    map_misfit : MapMisfitOptions
+        When the tag map counts as off by centimetres (``fusion.map_misfit``).
     attitude_sigma_rad : float
         1-sigma of the BNO055 attitude measurement, rad.
     attitude_rate_hz : float
@@ -139,6 +142,7 @@ class FilterOptions:
     gap_accel_sigma: float = 1.0
     gap_rate_sigma: float = 0.2
     consistency: ConsistencyOptions = ConsistencyOptions()
+    map_misfit: MapMisfitOptions = MapMisfitOptions()
 
     def __post_init__(self) -> None:
         if self.attitude_source not in ATTITUDE_SOURCES:
@@ -161,9 +165,11 @@ class FilterOptions:
                              "inconsistent_fix_min_tags >= 2")
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("noise", "consistency")}
+        nested = ("noise", "consistency", "map_misfit")
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in nested}
         d["noise"] = self.noise.to_dict()
         d["consistency"] = {k: getattr(self.consistency, k) for k in self.consistency.__dataclass_fields__}
+        d["map_misfit"] = {k: getattr(self.map_misfit, k) for k in self.map_misfit.__dataclass_fields__}
         return d
 
 
