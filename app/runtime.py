@@ -29,6 +29,7 @@ from core.geometry import rotation_angle, rotmat_to_rpy
 from core.samples import Frame, ImuSample
 from drivers.sources import RateMeter, Rig
 from fusion.detect import Detection
+from fusion.map_misfit import map_misfit_warning
 from fusion.pipeline import FrameResult, Pipeline, PipelineOptions
 from fusion.tag_residuals import moved_tag_warning
 
@@ -460,6 +461,9 @@ class Runtime:
         tags = _safe(self._pipeline.tag_residuals.status)
         for suspect in (tags or {}).get("suspect_moved", []):
             warnings.append(moved_tag_warning(suspect))
+        misfit = (estimator or {}).get("map_misfit") or {}
+        if misfit.get("map_sigma_m"):
+            warnings.append(map_misfit_warning(misfit))
         return {
             "state": self._state,
             "uptime_s": round(time.time() - self.started_at, 1),

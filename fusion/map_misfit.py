@@ -128,3 +128,10 @@ class MapMisfit:
         m = self.median_px
         return {"fixes": len(self._t), "median_reproj_px": None if m is None else round(m, 2),
                 "map_sigma_m": round(self.sigma_m, 4)}
+
+
+def map_misfit_warning(status: dict) -> str:
+    """The operator's line for a map that does not fit itself (``MapMisfit.status()``)."""
+    return (f"the tag map does not fit itself: multi-tag poses miss their corners by "
+            f"{status['median_reproj_px']:.1f} px, so tags are taken as about "
+            f"{100 * status['map_sigma_m']:.1f} cm off; survey the tag field (seapose survey) to remap it")

@@ -53,6 +53,9 @@ def test_pose_imu_status_endpoints(live):
     assert st["rates"]["imu_hz"] > 50
     assert "cpu_percent" in st["telemetry"] and isinstance(st["warnings"], list)
     assert st["tags"]["suspect_moved"] == []  # the moved-tag watch: the simulated map is the truth
+    if st["filter"] is not None and st["filter"].get("map_misfit"):  # ... and it fits itself
+        assert st["filter"]["map_misfit"]["map_sigma_m"] == 0.0
+    assert not any("does not fit itself" in w for w in st["warnings"])
     dets = live.get("/api/v1/detections").json()
     assert isinstance(dets["detections"], list)
 

@@ -12,7 +12,7 @@ import pytest
 from calibration_store.schema import CameraCalibration, Tag, TagMap
 from core.geometry import Pose, exp_so3
 from fusion.filter import FilterOptions, PoseFilter
-from fusion.map_misfit import MapMisfit, MapMisfitOptions
+from fusion.map_misfit import MapMisfit, MapMisfitOptions, map_misfit_warning
 from fusion.state import P_SL
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.update_tags import corner_observations
@@ -47,6 +47,8 @@ def test_misfit_needs_enough_inconsistent_multi_tag_fixes():
     st = m.status()
     json.dumps(st)
     assert st["median_reproj_px"] == 4.0 and st["map_sigma_m"] > 0
+    line = map_misfit_warning(st)
+    assert "4.0 px" in line and "seapose survey" in line
 
 
 def test_widen_fills_only_tags_without_their_own_sigma_and_floor_only_raises():
