@@ -113,9 +113,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
                 if gap > LONG_GAP_FACTOR * self.options.max_imu_gap_s:
                     # integrating across a long silence is meaningless: start again at the next fix
                     self._needs_reinit = f"IMU gap of {gap:.2f} s"
-            e.x, e.P = self._step(prev, e)
-            if gap > self.options.max_imu_gap_s:
-                e.P = self._gap_inflated(e.P, gap)
+            self._step(prev, e, gap if gap > self.options.max_imu_gap_s else None)
             self._maybe_attitude(e, sample)
         self._append(e)
 

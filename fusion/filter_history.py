@@ -3,35 +3,100 @@
 A camera frame reaches the filter up to ~35 ms after the IMU samples of its exposure, so the
 filter keeps (readings, state, covariance) for ``FilterOptions.history_s`` and, when a frame or
 a late sample arrives, puts a point at its time and re-propagates everything after it.
+
+The covariance is propagated lazily: a step advances the nominal state at once and keeps what
+the covariance step needs (``fusion.propagate.covariance_step``); an entry's covariance is
+computed when it is first read (a frame's update at its time, an estimate, the state machine's
+checks), from its predecessor's, so each step's 24 x 24 propagation runs at most once per state
+it starts from. Re-propagation after a late frame then redoes only the nominal part of the later
+steps; their covariances follow when something asks for them. The result is the same, bit for
+bit, as propagating the covariance at every step (``tests/fusion/test_filter_history.py``).
 """
 
 from __future__ import annotations
 
 import bisect
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 
 from fusion.filter_types import FusedEstimate
-from fusion.propagate import propagate, readings_at
+from fusion.propagate import covariance_step, nominal_step, readings_at
 from fusion.state import P_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
 class HistoryEntry:
-    """One point of the history: readings at ``t_ns`` and the state after everything applied there."""
+    """One point of the history: readings at ``t_ns`` and the state after everything applied there.
 
-    t_ns: int
-    accel: np.ndarray
-    gyro: np.ndarray
-    x: NominalState | None = None
-    P: np.ndarray | None = None
-    q_att: np.ndarray | None = None  # a BNO055 attitude applied here
-    frame: tuple | None = None  # (observations, tag_pose) applied here
-    imu: bool = True  # a real IMU sample (False: a point made at a frame's time)
+    Attributes
+    ----------
+    t_ns : int                      IMU clock, ns
+    accel, gyro : numpy.ndarray (3,)  readings at ``t_ns`` (interpolated at a frame's point)
+    x : NominalState or None        nominal state (None before initialisation)
+    P : numpy.ndarray (24, 24) or None  error-state covariance, computed when first read
+    q_att : numpy.ndarray (4,) or None  a BNO055 attitude applied here
+    frame : tuple or None           (observations, tag_pose) applied here
+    imu : bool                      a real IMU sample (False: a point made at a frame's time)
+    """
+
+    __slots__ = ("t_ns", "accel", "gyro", "x", "_P", "_pending", "q_att", "frame", "imu")
+
+    def __init__(self, t_ns: int, accel: np.ndarray, gyro: np.ndarray, x: NominalState | None = None,
+                 P: np.ndarray | None = None, q_att: np.ndarray | None = None, frame: tuple | None = None,
+                 imu: bool = True):
+        self.t_ns = t_ns
+        self.accel = accel
+        self.gyro = gyro
+        self.x = x
+        self._P = P
+        # (entry stepped from, its state, the step's kinematics, dt s, ImuNoise, gap widening or None)
+        self._pending: tuple | None = None
+        self.q_att = q_att
+        self.frame = frame
+        self.imu = imu
+
+    @property
+    def P(self) -> np.ndarray | None:
+        if self._pending is not None:
+            self._resolve()
+        return self._P
+
+    @P.setter
+    def P(self, P: np.ndarray | None) -> None:
+        self._P = P
+        self._pending = None
+
+    @property
+    def covariance_pending(self) -> bool:
+        """True while the covariance waits to be read (for tests and diagnostics)."""
+        return self._pending is not None
+
+    def step_from(self, prev: HistoryEntry, dt: float, noise, gap: tuple | None = None) -> None:
+        """Advance the nominal state from ``prev`` over ``dt`` s (readings: the mean of the two
+        entries'); the covariance is left pending. ``gap``: (inflate function, gap s), the widening
+        of an IMU gap, applied after the step."""
+        self.x, kin = nominal_step(prev.x, 0.5 * (prev.accel + self.accel), 0.5 * (prev.gyro + self.gyro),
+                                   dt, noise.gravity)
+        self._P = None
+        self._pending = (prev, prev.x, kin, dt, noise, gap)
+
+    def _resolve(self) -> None:
+        # Walk back to the newest entry whose covariance is known, then step forward: a loop, not
+        # recursion (an unread history can be a few hundred entries long).
+        chain = [self]
+        e = self._pending[0]
+        while e._pending is not None:
+            chain.append(e)
+            e = e._pending[0]
+        for e in reversed(chain):
+            src, x_src, kin, dt, noise, gap = e._pending
+            P = covariance_step(x_src, src._P, kin, dt, noise)
+            if gap is not None:
+                P = gap[0](P, gap[1])
+            e._P = P
+            e._pending = None
 
 
 class ImuHistoryMixin:
@@ -72,10 +137,11 @@ class ImuHistoryMixin:
         P[TH_SL, TH_SL][k, k] += (sw * gap) ** 2
         return P
 
-    def _step(self, prev: HistoryEntry, e: HistoryEntry) -> tuple[NominalState, np.ndarray]:
-        dt = (e.t_ns - prev.t_ns) * 1e-9
-        return propagate(prev.x, prev.P, 0.5 * (prev.accel + e.accel), 0.5 * (prev.gyro + e.gyro), dt,
-                         self.options.noise)
+    def _step(self, prev: HistoryEntry, e: HistoryEntry, gap: float | None = None) -> None:
+        """Step ``e``'s nominal state from ``prev``; its covariance follows when read (widened by
+        ``gap`` s of IMU silence when given)."""
+        e.step_from(prev, (e.t_ns - prev.t_ns) * 1e-9, self.options.noise,
+                    None if gap is None else (self._gap_inflated, gap))
 
     def _append(self, e: HistoryEntry) -> None:
         self._hist.append(e)
@@ -85,6 +151,9 @@ class ImuHistoryMixin:
             k = bisect.bisect_left(self._times, horizon)
             k = min(k, len(self._times) - 2)
             if k > 0:
+                # The new oldest entry must not lean on the ones dropped: its covariance now
+                # (nothing to do when it has been read already, as it is while frames arrive).
+                self._hist[k].P  # noqa: B018 - read for its side effect
                 del self._hist[:k]
                 del self._times[:k]
 
@@ -107,14 +176,15 @@ class ImuHistoryMixin:
         """A new entry at ``t`` after history entry ``k``: readings interpolated, state propagated."""
         prev = self._hist[k]
         e = HistoryEntry(t, *readings_at(prev, self._next(k), t), imu=False)
-        e.x, e.P = self._step(prev, e)
+        self._step(prev, e)
         return e
 
     def _repropagate(self, k: int) -> None:
-        """Recompute the states after entry ``k`` (re-applying their measurements)."""
+        """Recompute the states after entry ``k`` (re-applying their measurements); the
+        covariances only where a measurement needs them, the others when read."""
         for i in range(k + 1, len(self._hist)):
             e = self._hist[i]
-            e.x, e.P = self._step(self._hist[i - 1], e)
+            self._step(self._hist[i - 1], e)
             if e.q_att is not None:
                 self._apply_attitude(e)
             if e.frame is not None:
@@ -129,4 +199,3 @@ class ImuHistoryMixin:
         if self._hist[k].t_ns == t:
             return self._entry_estimate(self._hist[k])
         return self._entry_estimate(self._entry_between(k, t))
-

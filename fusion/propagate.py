@@ -57,8 +57,23 @@ def propagate(
     eq. 260, error-state Jacobian eq. 269-270 (right/local attitude error), noise
     impulses eq. 271 (``V_i = sigma_a^2 dt I`` from the densities).
     """
-    x_new, R, E_half, R_mid, a_imu, w_imu, u = _kinematics(x, accel, gyro, dt, noise.gravity)
+    x_new, kin = nominal_step(x, accel, gyro, dt, noise.gravity)
+    return x_new, covariance_step(x, P, kin, dt, noise)
 
+
+def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float,
+                 gravity: float) -> tuple[NominalState, tuple]:
+    """The nominal half of ``propagate``: the new state and the step's kinematics, which
+    ``covariance_step`` takes to propagate the covariance later (``fusion.filter_history``
+    propagates it only when it is read)."""
+    x_new, *kin = _kinematics(x, accel, gyro, dt, gravity)
+    return x_new, tuple(kin)
+
+
+def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
+    """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
+    kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
+    R, E_half, R_mid, a_imu, w_imu, u = kin
     F = _F_TEMPLATE.copy()
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
@@ -92,7 +107,7 @@ def propagate(
         # The same errors on gravity are a bias while the IMU holds its attitude, and a bias that
         # moves as it turns (M R^T g): a walk of accel_turn_walk * g per sqrt(radian) turned.
         diag[BA_SL] += (noise.accel_turn_walk * noise.gravity) ** 2 * math.sqrt(w2) * dt
-    return x_new, P_new
+    return P_new
 
 
 def readings_at(prev, nxt, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
