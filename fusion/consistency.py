@@ -61,7 +61,8 @@ class ConsistencyMonitor:
     def __init__(self, options: ConsistencyOptions | None = None):
         self.options = options or ConsistencyOptions()
         self._t: list[int] = []
-        self._nis: list[float] = []  # rescaled to scale 1
+        self._nis: list[float] = []  # rescaled to scale 1, in time order
+        self._sorted: list[float] = []  # the same values, sorted: the median without a sort a frame
         self.scale = 1.0
 
     def add(self, t_ns: int, tag_nis: np.ndarray) -> None:
@@ -75,14 +76,17 @@ class ConsistencyMonitor:
         for v in vals.tolist():
             self._t.insert(k, t_ns)
             self._nis.insert(k, v * s2)
+            bisect.insort(self._sorted, v * s2)
             k += 1
         horizon = self._t[-1] - int(self.options.window_s * 1e9)
         cut = bisect.bisect_left(self._t, horizon)
         if cut:
+            for v in self._nis[:cut]:
+                del self._sorted[bisect.bisect_left(self._sorted, v)]
             del self._t[:cut]
             del self._nis[:cut]
         if len(self._nis) >= self.options.min_tags:
-            ratio = float(np.median(self._nis)) / _MEDIAN_CHI2_8
+            ratio = self._median() / _MEDIAN_CHI2_8
             new = min(max(math.sqrt(ratio), 1.0), self.options.max_scale)
             if abs(new - self.scale) > 0.25 * self.scale:
                 log.info("pixel noise scale %.2f -> %.2f (median tag NIS over %.0f s: %.1f)",
@@ -92,12 +96,20 @@ class ConsistencyMonitor:
     def reset(self) -> None:
         self._t.clear()
         self._nis.clear()
+        self._sorted.clear()
         self.scale = 1.0
 
     def status(self) -> dict:
         """JSON: the scale, the window's tag count and its median NIS ratio (1 = consistent)."""
         n = len(self._nis)
-        ratio = float(np.median(self._nis)) / _MEDIAN_CHI2_8 / self.scale**2 if n else None
+        ratio = self._median() / _MEDIAN_CHI2_8 / self.scale**2 if n else None
         return {"pixel_noise_scale": round(self.scale, 3), "tags_in_window": n,
                 "nis_ratio": None if ratio is None else round(ratio, 3),
                 "window_s": self.options.window_s}
+
+    def _median(self) -> float:
+        """The window's median, as ``numpy.median`` gives it (the mean of the two middle values
+        of an even count), from the sorted copy."""
+        v, n = self._sorted, len(self._sorted)
+        h = n // 2
+        return v[h] if n % 2 else (v[h - 1] + v[h]) / 2.0

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import logging
 import math
+from functools import lru_cache
 
 import numpy as np
 
 from core.geometry import exp_so3, skew
 from fusion.noise import ImuNoise
-from fusion.state import BA_SL, BG_SL, DIM, KA_SL, P_SL, TH_SL, V_SL, NominalState
+from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
@@ -73,34 +74,37 @@ def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float
 def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
     """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
     kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
-    R, E_half, R_mid, a_imu, w_imu, u = kin
-    F = _F_TEMPLATE.copy()
+    R, E_half, R_mid, a_imu, w_imu, u, f_world = kin
+    h = 0.5 * dt
+    c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
     RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
-    F[P_SL, V_SL] = _I3 * dt
-    F[P_SL, TH_SL] = (-0.5 * dt * dt) * RA_th
-    F[P_SL, BA_SL] = (-0.5 * dt * dt) * RG
-    F[P_SL, KA_SL] = (0.5 * dt * dt) * RU
-    F[V_SL, TH_SL] = -dt * RA_th
-    F[V_SL, BA_SL] = -dt * RG
-    F[V_SL, KA_SL] = dt * RU
-    F[V_SL, BG_SL] = (0.5 * dt * dt) * RA  # through R_mid
+    # Rows p and v against the columns theta, bg, ba, K in one product each (the same numbers as
+    # block by block): p: -c RA_th, 0, -c RG, c RU; v: -dt RA_th, c RA, -dt RG, dt RU.
+    M = np.concatenate((RA_th, RA, RG, RU), axis=1)
+    F = _F_TEMPLATE.copy()
+    F[0:6, 6:24] = (M[None] * _row_coefficients(dt, c)).reshape(6, 18)
+    F[0:3, 9:12] = 0.0  # position does not see the gyro bias within a step
+    F[0, 3] = F[1, 4] = F[2, 5] = dt
     F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
-    F[TH_SL, BG_SL] = (skew(w_imu) * (0.5 * dt) - _I3) * dt  # -(right Jacobian, first order) dt
+    wx, wy, wz = w_imu.tolist()
+    # -(right Jacobian, first order) dt = ([w]x dt/2 - I) dt, element by element
+    F[TH_SL, BG_SL] = ((-dt, (-wz * h) * dt, (wy * h) * dt),
+                       ((wz * h) * dt, -dt, (-wx * h) * dt),
+                       ((-wy * h) * dt, (wx * h) * dt, -dt))
     P_new = F @ P @ F.T
     P_new = (P_new + P_new.T) * 0.5
     diag = P_new.ravel()[::DIM + 1]
     diag += _noise_diagonal(noise) * dt
     # Scale-factor and cross-axis errors: noise in proportion to the rate and to the acceleration
     # the IMU measures beyond gravity (an error the bias states cannot follow through a turn).
-    wx, wy, wz = w_imu.tolist()
     w2 = wx * wx + wy * wy + wz * wz
     if noise.gyro_scale_noise > 0:
         diag[TH_SL] += (noise.gyro_scale_noise**2 * w2) * dt
     if noise.accel_scale_noise > 0:
-        ax_, ay_, az_ = (R_mid @ a_imu).tolist()
+        ax_, ay_, az_ = f_world
         az_ -= noise.gravity
         diag[V_SL] += (noise.accel_scale_noise**2 * (ax_ * ax_ + ay_ * ay_ + az_ * az_)) * dt
     if noise.accel_turn_walk > 0:
@@ -126,8 +130,9 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
-    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u), the
-    intermediates the Jacobian reuses (``u``: the reading less the bias, before the gain)."""
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world), the
+    intermediates the Jacobian reuses (``u``: the reading less the bias, before the gain;
+    ``f_world``: ``R_mid a_imu`` as floats)."""
     u = np.asarray(accel, float) - x.accel_bias
     a_imu = u + x.accel_gain @ u
     w_imu = np.asarray(gyro, float) - x.gyro_bias
@@ -135,12 +140,18 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     R = x.R_world_imu
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
-    E_half = exp_so3((0.5 * dt) * w_imu)
+    h = 0.5 * dt
+    E_half = exp_so3((h * wx, h * wy, h * wz))
     R_mid = R @ E_half
-    acc_world = R_mid @ a_imu
-    acc_world[2] -= gravity
-    p = x.p_world_imu + x.v_world * dt + (0.5 * dt * dt) * acc_world
-    v = x.v_world + acc_world * dt
+    f_world = (R_mid @ a_imu).tolist()  # the specific force in world (kept for the covariance step)
+    ax, ay, az = f_world
+    az -= gravity
+    # The vectors' arithmetic on floats, element by element as numpy would do it (same numbers).
+    c = 0.5 * dt * dt
+    px, py, pz = x.p_world_imu.tolist()
+    vx, vy, vz = x.v_world.tolist()
+    p = np.array([px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az])
+    v = np.array([vx + ax * dt, vy + ay * dt, vz + az * dt])
 
     # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
     rx, ry, rz = wx * dt, wy * dt, wz * dt
@@ -161,7 +172,19 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
-    return NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain), R, E_half, R_mid, a_imu, w_imu, u
+    return (NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain), R, E_half, R_mid, a_imu, w_imu, u,
+            f_world)
+
+
+@lru_cache(maxsize=64)  # most steps have the same dt (read-only arrays: shared between calls)
+def _row_coefficients(dt: float, c: float) -> np.ndarray:
+    """(2, 1, 18): the factors of ``covariance_step``'s p and v rows (bg's p factor is set to zero
+    apart: 0 * x would be -0.0 for a negative x)."""
+    k = np.empty((2, 1, 18))
+    k[0, 0] = [-c] * 3 + [0.0] * 3 + [-c] * 3 + [c] * 9
+    k[1, 0] = [-dt] * 3 + [c] * 3 + [-dt] * 3 + [dt] * 9
+    k.flags.writeable = False
+    return k
 
 
 def _noise_diagonal(noise: ImuNoise) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -54,9 +55,13 @@ class NominalState:
     accel_bias: np.ndarray
     accel_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
-    @property
+    @cached_property
     def R_world_imu(self) -> np.ndarray:
-        return quat_to_rotmat(self.q_world_imu_wxyz)
+        # Read several times a step (propagation, prediction, updates): computed once per state,
+        # read-only so that no caller can change the state through it.
+        R = quat_to_rotmat(self.q_world_imu_wxyz)
+        R.flags.writeable = False
+        return R
 
     @property
     def T_world_imu(self) -> Pose:

@@ -58,3 +58,22 @@ def test_options_validate():
         ConsistencyOptions(window_s=0.0)
     with pytest.raises(ValueError):
         ConsistencyOptions(max_scale=0.5)
+
+
+def test_the_running_median_is_numpys_over_the_window():
+    """The sorted copy gives the median numpy gives, frame after frame: late frames, repeated
+    values, a NaN, the window sliding and a reset."""
+    rng = np.random.default_rng(3)
+    mon = ConsistencyMonitor(ConsistencyOptions(window_s=2.0, min_tags=1))
+    for i in range(400):
+        t = int(i / 30 * 1e9) - (40_000_000 if i % 7 == 0 else 0)  # some frames come in late
+        nis = rng.chisquare(8, int(rng.integers(0, 5))) * (3.0 if 100 <= i < 200 else 1.0)
+        if i % 11 == 0 and nis.size:
+            nis[0] = nis[-1] if i % 2 else np.nan
+        mon.add(t, nis)
+        if mon._nis:
+            assert mon._median() == float(np.median(mon._nis))
+            assert mon._sorted == sorted(mon._nis)
+        if i == 300:
+            mon.reset()
+            assert mon.status()["tags_in_window"] == 0
