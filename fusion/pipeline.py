@@ -4,8 +4,11 @@ Without an IMU (a camera-only recording, a rig without a BNO055, an IMU that die
 runs the camera-only estimator of ``fusion.vision_only`` instead of the EKF, and says so (log,
 ``status()``, the replay summary): the EKF is never fed frames without IMU samples to propagate
 on. The estimator in charge is chosen at each frame: the EKF while IMU samples arrive (the last
-one within ``imu_timeout_s`` of the frame), the camera-only one otherwise; the camera-only one
-sees every frame, so it is ready when the IMU goes.
+one within ``imu_timeout_s`` of the frame), the camera-only one otherwise. While the EKF leads,
+the camera-only one is not run: it keeps the last ``VISION_BACKLOG_FRAMES`` tag poses and is fed
+them when it takes over (or when the EKF has no estimate yet), so it is ready when the IMU goes
+(a longer lead than the backlog leaves its old state lost or loose, and it starts again from the
+backlog's first good pose); with no IMU at all it sees every frame, as before.
 
 One ``Pipeline`` is fed events (``ImuSample`` / ``Frame``) in arrival order by the
 server's runtime thread, by ``seapose replay`` and by ``seapose record``; it has no
@@ -20,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -39,6 +43,10 @@ from fusion.tag_tracking import TrackingDetector, TrackingOptions
 from fusion.vision_only import VisionOnlyEstimator, VisionOnlyOptions
 
 log = logging.getLogger(__name__)
+
+# Tag poses kept for the camera-only estimator while the EKF leads (1 s at 30 fps): what it is
+# fed when it takes over, to be on the motion again (its constant-velocity model forgets older ones).
+VISION_BACKLOG_FRAMES = 32
 
 # The moved-tag watch judges tags only on frames whose fused pose the others pin down.
 _MIN_TAGS_TO_JUDGE = 3
@@ -146,6 +154,8 @@ class Pipeline:
                                          self.options.tracking)
         self.filter = _make_filter(calibration, tagmap, self.options.filter) if self.options.fuse else None
         self.vision = self._make_vision() if self.options.fuse else None
+        # (t_ns, tag pose) of the frames the camera-only estimator has not seen (the EKF led)
+        self._vision_backlog: deque[tuple[int, TagPoseResult | None]] = deque(maxlen=VISION_BACKLOG_FRAMES)
         self.dead_reckoner: DeadReckoner | None = None  # IMU only from the first fix (evaluation)
         self.tag_residuals = TagResidualMonitor(tagmap, calibration.camera)  # the moved-tag watch
         self.n_imu = 0
@@ -246,6 +256,8 @@ class Pipeline:
         """Detect, locate, fuse."""
         self.n_frames += 1
         mode = self._choose_mode(frame) if self.filter is not None else MODE_EKF
+        if mode == MODE_VISION:
+            self._vision_catch_up()  # before its prediction places the search regions
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()
@@ -255,10 +267,10 @@ class Pipeline:
         t2 = time.perf_counter()
         update = fused = None
         if self.filter is not None:
-            vision_update = self.vision.add_frame(frame.t_ns, tag_pose)
             if mode == MODE_VISION:
                 self.n_vision_frames += 1
-                update, fused = vision_update, vision_update.estimate
+                update = self.vision.add_frame(frame.t_ns, tag_pose)
+                fused = update.estimate
             else:
                 update = self.filter.add_frame(frame.t_ns, detections, tag_pose)
                 if self.options.dead_reckoning and self.dead_reckoner is None:
@@ -268,8 +280,14 @@ class Pipeline:
                 fused = getattr(update, "estimate", None)
                 if fused is None:
                     fused = self.filter.estimate_at(frame.t_ns)
-                if fused is None and self.filter.estimate() is None:
-                    fused = vision_update.estimate  # the EKF has not started yet: the camera-only pose
+                if self.filter.latest_state() is None:
+                    # the EKF has not started yet: the camera-only pose, which must be current
+                    self._vision_catch_up()
+                    vision_update = self.vision.add_frame(frame.t_ns, tag_pose)
+                    if fused is None:
+                        fused = vision_update.estimate
+                else:
+                    self._vision_backlog.append((frame.t_ns, tag_pose))
         t3 = time.perf_counter()
         if (fused is not None and fused.state == "tracking"
                 and sum(1 for d in detections if d.id in self.tag_residuals_ids) >= _MIN_TAGS_TO_JUDGE
@@ -297,6 +315,12 @@ class Pipeline:
         return result
 
     # -- helpers ------------------------------------------------------------------------
+    def _vision_catch_up(self) -> None:
+        """Feed the camera-only estimator the tag poses it missed while the EKF led (in the
+        pipeline's thread only: ``estimate`` and ``status`` are read from others)."""
+        while self._vision_backlog:
+            self.vision.add_frame(*self._vision_backlog.popleft())
+
     def _start_dead_reckoning(self) -> None:
         """Once the filter has its first fix, integrate the IMU alone from that state."""
         start = self.filter.latest_state()

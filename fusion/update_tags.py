@@ -264,9 +264,7 @@ def tag_corner_update(
     H0, r0 = H[rows], r_all[rows]
     n_tags = int(keep.sum())
     Rb = Rb_all[keep]
-    Rm = np.zeros((8 * n_tags, 8 * n_tags))
-    for i in range(n_tags):
-        Rm[8 * i:8 * i + 8, 8 * i:8 * i + 8] = Rb[i]
+    Rm = _block_diag(Rb)
     n_corners = 4 * n_tags
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
@@ -302,14 +300,18 @@ def tag_corner_update(
                      float(np.sqrt(gate)), r0, it, nis_b)
 
 
+def _block_diag(blocks: np.ndarray) -> np.ndarray:
+    """The dense (8T, 8T) block-diagonal matrix of ``blocks`` (T, 8, 8), in one assignment."""
+    n = blocks.shape[0]
+    out = np.zeros((n, 8, n, 8))
+    i = np.arange(n)
+    out[i, :, i, :] = blocks
+    return out.reshape(8 * n, 8 * n)
+
+
 def _block_diag_inverse(blocks: np.ndarray) -> np.ndarray:
     """The inverse of the block-diagonal matrix of ``blocks`` (T, 8, 8), as a dense (8T, 8T)."""
-    inv = np.linalg.inv(blocks)
-    n = blocks.shape[0]
-    out = np.zeros((8 * n, 8 * n))
-    for i in range(n):
-        out[8 * i:8 * i + 8, 8 * i:8 * i + 8] = inv[i]
-    return out
+    return _block_diag(np.linalg.inv(blocks))
 
 
 def tag_pose_update(
