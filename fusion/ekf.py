@@ -49,7 +49,7 @@ class EkfUpdate:
 # Above this many rows (with a diagonal R) the information form is cheaper: measured 75 vs 90 us
 # at 48 rows and 86 vs 329 us at 96 (where OpenBLAS starts threading the m x m factorisation,
 # which costs milliseconds on a busy 2-core machine); below it the direct form is (53 vs 72 us at 32).
-_INFO_FORM_MIN_ROWS = 40
+INFO_FORM_MIN_ROWS = 40
 
 
 def _is_diagonal(R: np.ndarray) -> bool:
@@ -108,8 +108,8 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         x_new[idx] = sub.x
         P_new[np.ix_(idx, idx)] = sub.P
         return EkfUpdate(x_new, P_new, r, sub.nis, sub.mahalanobis, H, P, R)
-    diagonal = R_inv is None and m > _INFO_FORM_MIN_ROWS and _is_diagonal(R)
-    if m > _INFO_FORM_MIN_ROWS and (diagonal or R_inv is not None):
+    diagonal = R_inv is None and m > INFO_FORM_MIN_ROWS and _is_diagonal(R)
+    if m > INFO_FORM_MIN_ROWS and (diagonal or R_inv is not None):
         d = np.sqrt(np.diagonal(P))
         if diagonal:
             w = 1.0 / np.diagonal(R)

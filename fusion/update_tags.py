@@ -24,7 +24,7 @@ import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose, log_so3, skew
-from fusion.ekf import chi2_gate, ekf_update
+from fusion.ekf import INFO_FORM_MIN_ROWS, chi2_gate, ekf_update
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
 from fusion.tag_geometry import tag_geometry, tag_map_sigmas
 
@@ -269,7 +269,8 @@ def tag_corner_update(
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
-        Rm_inv = _block_diag_inverse(Rb)
+        # Only the information form (many rows) uses the inverse: the direct form factors S.
+        Rm_inv = _block_diag_inverse(Rb) if r0.size > INFO_FORM_MIN_ROWS else None
         res = ekf_update(np.zeros(DIM), P, H0, r0, Rm, R_inv=Rm_inv)
     except np.linalg.LinAlgError:
         return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms, tag_nis=nis_b)
