@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from core.geometry import exp_so3, skew
+from core.geometry import skew
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
 
@@ -74,7 +74,9 @@ def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float
 def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
     """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
     kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
-    R, E_half, R_mid, a_imu, w_imu, u, f_world = kin
+    R, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
+    E_half, R_mid = np.array(E_f).reshape(3, 3), np.array(R_mid_f).reshape(3, 3)
+    a_imu, u = np.array(a_f), np.array(u_f)
     h = 0.5 * dt
     c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
     RA = R_mid @ skew(a_imu)
@@ -89,7 +91,7 @@ def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise
     F[0:3, 9:12] = 0.0  # position does not see the gyro bias within a step
     F[0, 3] = F[1, 4] = F[2, 5] = dt
     F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
-    wx, wy, wz = w_imu.tolist()
+    wx, wy, wz = w_f
     # -(right Jacobian, first order) dt = ([w]x dt/2 - I) dt, element by element
     F[TH_SL, BG_SL] = ((-dt, (-wz * h) * dt, (wy * h) * dt),
                        ((wz * h) * dt, -dt, (-wx * h) * dt),
@@ -130,28 +132,49 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
-    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world), the
-    intermediates the Jacobian reuses (``u``: the reading less the bias, before the gain;
-    ``f_world``: ``R_mid a_imu`` as floats)."""
-    u = np.asarray(accel, float) - x.accel_bias
-    a_imu = u + x.accel_gain @ u
-    w_imu = np.asarray(gyro, float) - x.gyro_bias
-    wx, wy, wz = w_imu.tolist()
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world):
+    the state, and the intermediates the Jacobian reuses (``R`` an array, the others tuples of
+    floats, row-major; ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid
+    a_imu``). All on Python floats: numpy's overhead on 3-vectors costs more than the arithmetic,
+    and a step's covariance, which needs arrays, is computed for a fraction of the steps."""
+    mx, my, mz = np.asarray(accel, float).tolist()
+    bx, by, bz = x.accel_bias.tolist()
+    ux, uy, uz = mx - bx, my - by, mz - bz
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = x.accel_gain.ravel().tolist()
+    a0 = ux + (k00 * ux + k01 * uy + k02 * uz)
+    a1 = uy + (k10 * ux + k11 * uy + k12 * uz)
+    a2 = uz + (k20 * ux + k21 * uy + k22 * uz)
+    gx, gy, gz = np.asarray(gyro, float).tolist()
+    cx, cy, cz = x.gyro_bias.tolist()
+    wx, wy, wz = gx - cx, gy - cy, gz - cz
     R = x.R_world_imu
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
     h = 0.5 * dt
-    E_half = exp_so3((h * wx, h * wy, h * wz))
-    R_mid = R @ E_half
-    f_world = (R_mid @ a_imu).tolist()  # the specific force in world (kept for the covariance step)
-    ax, ay, az = f_world
+    E = _rodrigues(h * wx, h * wy, h * wz)
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = E
+    m00 = r00 * e00 + r01 * e10 + r02 * e20
+    m01 = r00 * e01 + r01 * e11 + r02 * e21
+    m02 = r00 * e02 + r01 * e12 + r02 * e22
+    m10 = r10 * e00 + r11 * e10 + r12 * e20
+    m11 = r10 * e01 + r11 * e11 + r12 * e21
+    m12 = r10 * e02 + r11 * e12 + r12 * e22
+    m20 = r20 * e00 + r21 * e10 + r22 * e20
+    m21 = r20 * e01 + r21 * e11 + r22 * e21
+    m22 = r20 * e02 + r21 * e12 + r22 * e22
+    ax = m00 * a0 + m01 * a1 + m02 * a2
+    ay = m10 * a0 + m11 * a1 + m12 * a2
+    az = m20 * a0 + m21 * a1 + m22 * a2
+    f_world = (ax, ay, az)
     az -= gravity
-    # The vectors' arithmetic on floats, element by element as numpy would do it (same numbers).
     c = 0.5 * dt * dt
     px, py, pz = x.p_world_imu.tolist()
     vx, vy, vz = x.v_world.tolist()
     p = np.array([px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az])
     v = np.array([vx + ax * dt, vy + ay * dt, vz + az * dt])
+    R_mid = (m00, m01, m02, m10, m11, m12, m20, m21, m22)
+    a_imu, w_imu, u = (a0, a1, a2), (wx, wy, wz), (ux, uy, uz)
 
     # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
     rx, ry, rz = wx * dt, wy * dt, wz * dt
@@ -172,8 +195,24 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
-    return (NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain), R, E_half, R_mid, a_imu, w_imu, u,
-            f_world)
+    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain)
+    return x_new, R, E, R_mid, a_imu, w_imu, u, f_world
+
+
+def _rodrigues(x: float, y: float, z: float) -> tuple:
+    """``core.geometry.exp_so3`` on floats: the rotation matrix of a rotation vector, row-major."""
+    t2 = x * x + y * y + z * z
+    if not math.isfinite(t2):
+        return (math.nan,) * 9  # a broken state stays NaN (the filter reinitialises on it)
+    if t2 < 1e-16:
+        a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    return (1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y,
+            b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x,
+            b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))
 
 
 @lru_cache(maxsize=64)  # most steps have the same dt (read-only arrays: shared between calls)
