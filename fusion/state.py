@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -55,12 +54,16 @@ class NominalState:
     accel_bias: np.ndarray
     accel_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
-    @cached_property
+    @property
     def R_world_imu(self) -> np.ndarray:
-        # Read several times a step (propagation, prediction, updates): computed once per state,
-        # read-only so that no caller can change the state through it.
-        R = quat_to_rotmat(self.q_world_imu_wxyz)
-        R.flags.writeable = False
+        # Read several times a step (propagation, prediction, updates): computed once per state
+        # (kept beside the frozen fields; functools.cached_property would take a lock at every
+        # first read), read-only so that no caller can change the state through it.
+        R = self.__dict__.get("_R")
+        if R is None:
+            R = quat_to_rotmat(self.q_world_imu_wxyz)
+            R.flags.writeable = False
+            self.__dict__["_R"] = R
         return R
 
     @property
