@@ -99,21 +99,22 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Unit wxyz quaternion -> rotation matrix (3, 3)."""
+    return np.array(quat_to_rotmat_rows(q)).reshape(3, 3)
+
+
+def quat_to_rotmat_rows(q) -> tuple[float, ...]:
+    """``quat_to_rotmat`` as 9 Python floats, row-major (for arithmetic on floats)."""
     # On Python floats: called several times per IMU sample, where numpy scalars cost more
     # than the arithmetic.
-    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     n2 = w * w + x * x + y * y + z * z
     if not (math.isfinite(n2) and n2 > 0.0):
-        return np.full((3, 3), math.nan)  # as numpy would: a broken state is caught downstream
+        return (math.nan,) * 9  # as numpy would: a broken state is caught downstream
     n = 1.0 / math.sqrt(n2)
     w, x, y, z = w * n, x * n, y * n, z * n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:

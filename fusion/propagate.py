@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from core.geometry import skew
+from core.geometry import quat_to_rotmat_rows, skew
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
 
@@ -74,8 +74,8 @@ def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float
 def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
     """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
     kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
-    R, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
-    E_half, R_mid = np.array(E_f).reshape(3, 3), np.array(R_mid_f).reshape(3, 3)
+    R_f, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
+    R, E_half, R_mid = (np.array(m).reshape(3, 3) for m in (R_f, E_f, R_mid_f))
     a_imu, u = np.array(a_f), np.array(u_f)
     h = 0.5 * dt
     c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
@@ -133,10 +133,10 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world):
-    the state, and the intermediates the Jacobian reuses (``R`` an array, the others tuples of
-    floats, row-major; ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid
-    a_imu``). All on Python floats: numpy's overhead on 3-vectors costs more than the arithmetic,
-    and a step's covariance, which needs arrays, is computed for a fraction of the steps."""
+    the state, and the intermediates the Jacobian reuses as tuples of floats (matrices row-major;
+    ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid a_imu``). All on Python
+    floats: numpy's overhead on 3-vectors costs more than the arithmetic, and a step's
+    covariance, which needs arrays, is computed for a fraction of the steps."""
     mx, my, mz = np.asarray(accel, float).tolist()
     bx, by, bz = x.accel_bias.tolist()
     ux, uy, uz = mx - bx, my - by, mz - bz
@@ -147,8 +147,8 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     gx, gy, gz = np.asarray(gyro, float).tolist()
     cx, cy, cz = x.gyro_bias.tolist()
     wx, wy, wz = gx - cx, gy - cy, gz - cz
-    R = x.R_world_imu
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+    R = quat_to_rotmat_rows(x.q_world_imu_wxyz)  # R_world_imu's numbers, without the array
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
     h = 0.5 * dt
