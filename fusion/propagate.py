@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import logging
 import math
+from functools import lru_cache
 
 import numpy as np
 
-from core.geometry import exp_so3, skew
+from core.geometry import quat_to_rotmat_rows, skew
 from fusion.noise import ImuNoise
-from fusion.state import BA_SL, BG_SL, DIM, KA_SL, P_SL, TH_SL, V_SL, NominalState
+from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
@@ -57,42 +58,62 @@ def propagate(
     eq. 260, error-state Jacobian eq. 269-270 (right/local attitude error), noise
     impulses eq. 271 (``V_i = sigma_a^2 dt I`` from the densities).
     """
-    x_new, R, E_half, R_mid, a_imu, w_imu, u = _kinematics(x, accel, gyro, dt, noise.gravity)
+    x_new, kin = nominal_step(x, accel, gyro, dt, noise.gravity)
+    return x_new, covariance_step(x, P, kin, dt, noise)
 
-    F = _F_TEMPLATE.copy()
+
+def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float,
+                 gravity: float) -> tuple[NominalState, tuple]:
+    """The nominal half of ``propagate``: the new state and the step's kinematics, which
+    ``covariance_step`` takes to propagate the covariance later (``fusion.filter_history``
+    propagates it only when it is read)."""
+    x_new, *kin = _kinematics(x, accel, gyro, dt, gravity)
+    return x_new, tuple(kin)
+
+
+def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
+    """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
+    kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
+    R_f, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
+    R, E_half, R_mid = (np.array(m).reshape(3, 3) for m in (R_f, E_f, R_mid_f))
+    a_imu, u = np.array(a_f), np.array(u_f)
+    h = 0.5 * dt
+    c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
     RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
-    F[P_SL, V_SL] = _I3 * dt
-    F[P_SL, TH_SL] = (-0.5 * dt * dt) * RA_th
-    F[P_SL, BA_SL] = (-0.5 * dt * dt) * RG
-    F[P_SL, KA_SL] = (0.5 * dt * dt) * RU
-    F[V_SL, TH_SL] = -dt * RA_th
-    F[V_SL, BA_SL] = -dt * RG
-    F[V_SL, KA_SL] = dt * RU
-    F[V_SL, BG_SL] = (0.5 * dt * dt) * RA  # through R_mid
+    # Rows p and v against the columns theta, bg, ba, K in one product each (the same numbers as
+    # block by block): p: -c RA_th, 0, -c RG, c RU; v: -dt RA_th, c RA, -dt RG, dt RU.
+    M = np.concatenate((RA_th, RA, RG, RU), axis=1)
+    F = _F_TEMPLATE.copy()
+    F[0:6, 6:24] = (M[None] * _row_coefficients(dt, c)).reshape(6, 18)
+    F[0:3, 9:12] = 0.0  # position does not see the gyro bias within a step
+    F[0, 3] = F[1, 4] = F[2, 5] = dt
     F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
-    F[TH_SL, BG_SL] = (skew(w_imu) * (0.5 * dt) - _I3) * dt  # -(right Jacobian, first order) dt
+    wx, wy, wz = w_f
+    # -(right Jacobian, first order) dt = ([w]x dt/2 - I) dt, element by element
+    F[TH_SL, BG_SL] = ((-dt, (-wz * h) * dt, (wy * h) * dt),
+                       ((wz * h) * dt, -dt, (-wx * h) * dt),
+                       ((-wy * h) * dt, (wx * h) * dt, -dt))
     P_new = F @ P @ F.T
     P_new = (P_new + P_new.T) * 0.5
     diag = P_new.ravel()[::DIM + 1]
     diag += _noise_diagonal(noise) * dt
     # Scale-factor and cross-axis errors: noise in proportion to the rate and to the acceleration
     # the IMU measures beyond gravity (an error the bias states cannot follow through a turn).
-    wx, wy, wz = w_imu.tolist()
     w2 = wx * wx + wy * wy + wz * wz
     if noise.gyro_scale_noise > 0:
         diag[TH_SL] += (noise.gyro_scale_noise**2 * w2) * dt
     if noise.accel_scale_noise > 0:
-        ax_, ay_, az_ = (R_mid @ a_imu).tolist()
+        ax_, ay_, az_ = f_world
         az_ -= noise.gravity
         diag[V_SL] += (noise.accel_scale_noise**2 * (ax_ * ax_ + ay_ * ay_ + az_ * az_)) * dt
     if noise.accel_turn_walk > 0:
         # The same errors on gravity are a bias while the IMU holds its attitude, and a bias that
         # moves as it turns (M R^T g): a walk of accel_turn_walk * g per sqrt(radian) turned.
         diag[BA_SL] += (noise.accel_turn_walk * noise.gravity) ** 2 * math.sqrt(w2) * dt
-    return x_new, P_new
+    return P_new
 
 
 def readings_at(prev, nxt, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,21 +132,49 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
-    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u), the
-    intermediates the Jacobian reuses (``u``: the reading less the bias, before the gain)."""
-    u = np.asarray(accel, float) - x.accel_bias
-    a_imu = u + x.accel_gain @ u
-    w_imu = np.asarray(gyro, float) - x.gyro_bias
-    wx, wy, wz = w_imu.tolist()
-    R = x.R_world_imu
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world):
+    the state, and the intermediates the Jacobian reuses as tuples of floats (matrices row-major;
+    ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid a_imu``). All on Python
+    floats: numpy's overhead on 3-vectors costs more than the arithmetic, and a step's
+    covariance, which needs arrays, is computed for a fraction of the steps."""
+    mx, my, mz = np.asarray(accel, float).tolist()
+    bx, by, bz = x.accel_bias.tolist()
+    ux, uy, uz = mx - bx, my - by, mz - bz
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = x.accel_gain.ravel().tolist()
+    a0 = ux + (k00 * ux + k01 * uy + k02 * uz)
+    a1 = uy + (k10 * ux + k11 * uy + k12 * uz)
+    a2 = uz + (k20 * ux + k21 * uy + k22 * uz)
+    gx, gy, gz = np.asarray(gyro, float).tolist()
+    cx, cy, cz = x.gyro_bias.tolist()
+    wx, wy, wz = gx - cx, gy - cy, gz - cz
+    R = quat_to_rotmat_rows(x.q_world_imu_wxyz)  # R_world_imu's numbers, without the array
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
-    E_half = exp_so3((0.5 * dt) * w_imu)
-    R_mid = R @ E_half
-    acc_world = R_mid @ a_imu
-    acc_world[2] -= gravity
-    p = x.p_world_imu + x.v_world * dt + (0.5 * dt * dt) * acc_world
-    v = x.v_world + acc_world * dt
+    h = 0.5 * dt
+    E = _rodrigues(h * wx, h * wy, h * wz)
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = E
+    m00 = r00 * e00 + r01 * e10 + r02 * e20
+    m01 = r00 * e01 + r01 * e11 + r02 * e21
+    m02 = r00 * e02 + r01 * e12 + r02 * e22
+    m10 = r10 * e00 + r11 * e10 + r12 * e20
+    m11 = r10 * e01 + r11 * e11 + r12 * e21
+    m12 = r10 * e02 + r11 * e12 + r12 * e22
+    m20 = r20 * e00 + r21 * e10 + r22 * e20
+    m21 = r20 * e01 + r21 * e11 + r22 * e21
+    m22 = r20 * e02 + r21 * e12 + r22 * e22
+    ax = m00 * a0 + m01 * a1 + m02 * a2
+    ay = m10 * a0 + m11 * a1 + m12 * a2
+    az = m20 * a0 + m21 * a1 + m22 * a2
+    f_world = (ax, ay, az)
+    az -= gravity
+    c = 0.5 * dt * dt
+    px, py, pz = x.p_world_imu.tolist()
+    vx, vy, vz = x.v_world.tolist()
+    p = np.array([px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az])
+    v = np.array([vx + ax * dt, vy + ay * dt, vz + az * dt])
+    R_mid = (m00, m01, m02, m10, m11, m12, m20, m21, m22)
+    a_imu, w_imu, u = (a0, a1, a2), (wx, wy, wz), (ux, uy, uz)
 
     # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
     rx, ry, rz = wx * dt, wy * dt, wz * dt
@@ -146,7 +195,35 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
-    return NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain), R, E_half, R_mid, a_imu, w_imu, u
+    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain)
+    return x_new, R, E, R_mid, a_imu, w_imu, u, f_world
+
+
+def _rodrigues(x: float, y: float, z: float) -> tuple:
+    """``core.geometry.exp_so3`` on floats: the rotation matrix of a rotation vector, row-major."""
+    t2 = x * x + y * y + z * z
+    if not math.isfinite(t2):
+        return (math.nan,) * 9  # a broken state stays NaN (the filter reinitialises on it)
+    if t2 < 1e-16:
+        a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    return (1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y,
+            b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x,
+            b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))
+
+
+@lru_cache(maxsize=64)  # most steps have the same dt (read-only arrays: shared between calls)
+def _row_coefficients(dt: float, c: float) -> np.ndarray:
+    """(2, 1, 18): the factors of ``covariance_step``'s p and v rows (bg's p factor is set to zero
+    apart: 0 * x would be -0.0 for a negative x)."""
+    k = np.empty((2, 1, 18))
+    k[0, 0] = [-c] * 3 + [0.0] * 3 + [-c] * 3 + [c] * 9
+    k[1, 0] = [-dt] * 3 + [c] * 3 + [-dt] * 3 + [dt] * 9
+    k.flags.writeable = False
+    return k
 
 
 def _noise_diagonal(noise: ImuNoise) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose, log_so3, skew
-from fusion.ekf import chi2_gate, ekf_update
+from fusion.ekf import INFO_FORM_MIN_ROWS, chi2_gate, ekf_update
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
 from fusion.tag_geometry import tag_geometry, tag_map_sigmas
 
@@ -264,14 +264,13 @@ def tag_corner_update(
     H0, r0 = H[rows], r_all[rows]
     n_tags = int(keep.sum())
     Rb = Rb_all[keep]
-    Rm = np.zeros((8 * n_tags, 8 * n_tags))
-    for i in range(n_tags):
-        Rm[8 * i:8 * i + 8, 8 * i:8 * i + 8] = Rb[i]
+    Rm = _block_diag(Rb)
     n_corners = 4 * n_tags
     rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
-        Rm_inv = _block_diag_inverse(Rb)
+        # Only the information form (many rows) uses the inverse: the direct form factors S.
+        Rm_inv = _block_diag_inverse(Rb) if r0.size > INFO_FORM_MIN_ROWS else None
         res = ekf_update(np.zeros(DIM), P, H0, r0, Rm, R_inv=Rm_inv)
     except np.linalg.LinAlgError:
         return TagUpdate(False, "numerical", x, P, n_tags, n_corners, n_rej, rms, tag_nis=nis_b)
@@ -302,14 +301,18 @@ def tag_corner_update(
                      float(np.sqrt(gate)), r0, it, nis_b)
 
 
+def _block_diag(blocks: np.ndarray) -> np.ndarray:
+    """The dense (8T, 8T) block-diagonal matrix of ``blocks`` (T, 8, 8), in one assignment."""
+    n = blocks.shape[0]
+    out = np.zeros((n, 8, n, 8))
+    i = np.arange(n)
+    out[i, :, i, :] = blocks
+    return out.reshape(8 * n, 8 * n)
+
+
 def _block_diag_inverse(blocks: np.ndarray) -> np.ndarray:
     """The inverse of the block-diagonal matrix of ``blocks`` (T, 8, 8), as a dense (8T, 8T)."""
-    inv = np.linalg.inv(blocks)
-    n = blocks.shape[0]
-    out = np.zeros((8 * n, 8 * n))
-    for i in range(n):
-        out[8 * i:8 * i + 8, 8 * i:8 * i + 8] = inv[i]
-    return out
+    return _block_diag(np.linalg.inv(blocks))
 
 
 def tag_pose_update(
