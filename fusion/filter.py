@@ -115,7 +115,9 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
                 if gap > LONG_GAP_FACTOR * self.options.max_imu_gap_s:
                     # integrating across a long silence is meaningless: start again at the next fix
                     self._needs_reinit = f"IMU gap of {gap:.2f} s"
-            self._step(prev, e, gap if gap > self.options.max_imu_gap_s else None)
+            if gap > self.options.max_imu_gap_s:
+                e.gap_s = gap  # kept on the entry: a re-propagation across it widens it again
+            self._step(prev, e)
             self._maybe_attitude(e, sample)
         self._append(e)
 

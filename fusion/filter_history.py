@@ -39,9 +39,11 @@ class HistoryEntry:
     q_att : numpy.ndarray (4,) or None  a BNO055 attitude applied here
     frame : tuple or None           (observations, tag_pose) applied here
     imu : bool                      a real IMU sample (False: a point made at a frame's time)
+    gap_s : float or None           the IMU silence before this entry, s, when it is a gap: its
+                                    widening is applied at every step into it, re-propagation too
     """
 
-    __slots__ = ("t_ns", "accel", "gyro", "x", "_P", "_pending", "q_att", "frame", "imu")
+    __slots__ = ("t_ns", "accel", "gyro", "x", "_P", "_pending", "q_att", "frame", "imu", "gap_s")
 
     def __init__(self, t_ns: int, accel: np.ndarray, gyro: np.ndarray, x: NominalState | None = None,
                  P: np.ndarray | None = None, q_att: np.ndarray | None = None, frame: tuple | None = None,
@@ -56,6 +58,7 @@ class HistoryEntry:
         self.q_att = q_att
         self.frame = frame
         self.imu = imu
+        self.gap_s: float | None = None
 
     @property
     def P(self) -> np.ndarray | None:
@@ -137,9 +140,10 @@ class ImuHistoryMixin:
         P[TH_SL, TH_SL][k, k] += (sw * gap) ** 2
         return P
 
-    def _step(self, prev: HistoryEntry, e: HistoryEntry, gap: float | None = None) -> None:
-        """Step ``e``'s nominal state from ``prev``; its covariance follows when read (widened by
-        ``gap`` s of IMU silence when given)."""
+    def _step(self, prev: HistoryEntry, e: HistoryEntry) -> None:
+        """Step ``e``'s nominal state from ``prev``; its covariance follows when read, widened by
+        ``e.gap_s`` of IMU silence when ``e`` ends (or lies in) a gap."""
+        gap = e.gap_s
         e.step_from(prev, (e.t_ns - prev.t_ns) * 1e-9, self.options.noise,
                     None if gap is None else (self._gap_inflated, gap))
 
@@ -174,8 +178,12 @@ class ImuHistoryMixin:
 
     def _entry_between(self, k: int, t: int) -> HistoryEntry:
         """A new entry at ``t`` after history entry ``k``: readings interpolated, state propagated."""
-        prev = self._hist[k]
-        e = HistoryEntry(t, *readings_at(prev, self._next(k), t), imu=False)
+        prev, nxt = self._hist[k], self._next(k)
+        e = HistoryEntry(t, *readings_at(prev, nxt, t), imu=False)
+        if nxt is not None and nxt.gap_s is not None:
+            # a point inside a gap: widened for the silence so far (the gap's end keeps its own,
+            # whole: conservative where the two would overlap)
+            e.gap_s = (t - prev.t_ns) * 1e-9
         self._step(prev, e)
         return e
 

@@ -14,10 +14,10 @@ class EagerFilter(PoseFilter):
     """The reference: every step's covariance computed as soon as its state is (the filter before
     the covariance was made lazy)."""
 
-    def _step(self, prev, e, gap=None):
+    def _step(self, prev, e):
         x, P = propagate(prev.x, prev.P, 0.5 * (prev.accel + e.accel), 0.5 * (prev.gyro + e.gyro),
                          (e.t_ns - prev.t_ns) * 1e-9, self.options.noise)
-        e.x, e.P = x, (P if gap is None else self._gap_inflated(P, gap))
+        e.x, e.P = x, (P if e.gap_s is None else self._gap_inflated(P, e.gap_s))
 
 
 def _events():
@@ -102,3 +102,34 @@ def test_a_pending_covariance_is_the_chain_of_propagate_steps():
     assert last.covariance_pending and f._hist[-2].covariance_pending
     assert np.array_equal(last.P, P) and np.array_equal(last.x.p_world_imu, x.p_world_imu)
     assert not f._hist[-2].covariance_pending  # read on the way
+
+
+def test_a_late_frame_re_propagated_across_an_imu_gap_keeps_its_widening():
+    """A frame exposed before an IMU gap reaches the filter after it (the camera ran on while the
+    IMU was silent): the re-propagation across the gap widens it as the first pass did."""
+    sc = Scenario(duration_s=1.6, seed=2, latency_s=0.035)
+    events, _, cam, tm, ext = make_events(sc)
+    f = PoseFilter(cam, tm, ext)
+    held = None
+    for ev in events:
+        t = ev[1].t_ns if ev[0] == "imu" else ev[1]
+        if t > 1.45e9:
+            if ev[0] == "frame" and held is None:
+                held = ev  # exposed before the gap, delivered after it
+            continue
+        if ev[0] == "imu":
+            f.add_imu(ev[1])
+        else:
+            f.add_frame(ev[1], ev[2], ev[3])
+    last = next(ev[1] for ev in reversed(events) if ev[0] == "imu" and ev[1].t_ns <= 1.45e9)
+    s = type(last)(last.t_ns + 300_000_000, last.accel, last.gyro)
+    f.add_imu(s)  # 0.3 s of silence
+    assert f.status()["counts"]["imu_gaps"] == 1
+    assert f.add_frame(held[1], held[2], held[3]).accepted
+    end = f._hist[-1]
+    prev = f._hist[-2]
+    assert end.t_ns == s.t_ns and end.gap_s == pytest.approx(0.3, abs=0.011) and prev.t_ns < s.t_ns - 2e8
+    x, P = propagate(prev.x, prev.P, 0.5 * (prev.accel + end.accel), 0.5 * (prev.gyro + end.gyro),
+                     (end.t_ns - prev.t_ns) * 1e-9, f.options.noise)
+    assert np.array_equal(end.P, f._gap_inflated(P, end.gap_s))
+    assert not np.allclose(end.P, P)  # the widening is there, not dropped by the re-propagation
