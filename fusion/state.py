@@ -56,7 +56,15 @@ class NominalState:
 
     @property
     def R_world_imu(self) -> np.ndarray:
-        return quat_to_rotmat(self.q_world_imu_wxyz)
+        # Read several times a step (propagation, prediction, updates): computed once per state
+        # (kept beside the frozen fields; functools.cached_property would take a lock at every
+        # first read), read-only so that no caller can change the state through it.
+        R = self.__dict__.get("_R")
+        if R is None:
+            R = quat_to_rotmat(self.q_world_imu_wxyz)
+            R.flags.writeable = False
+            self.__dict__["_R"] = R
+        return R
 
     @property
     def T_world_imu(self) -> Pose:
