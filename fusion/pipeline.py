@@ -37,6 +37,7 @@ from core.samples import Event, Frame, ImuSample
 from core.tum import tum_line
 from fusion.dead_reckoning import DeadReckoner
 from fusion.detect import Detection, DetectorOptions
+from fusion.map_misfit import MapMisfit
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.tag_residuals import TagResidualMonitor
 from fusion.tag_tracking import TrackingDetector, TrackingOptions
@@ -173,7 +174,9 @@ class Pipeline:
             fo = getattr(self.filter, "options", None)
             vo = VisionOnlyOptions(pixel_sigma_px=fo.pixel_sigma_px if fo is not None else 0.5,
                                    tag_pose_sigma_px=self.options.sigma_px)
-        return VisionOnlyEstimator(self.calibration.extrinsics.T_imu_cam, vo)
+        fo = getattr(self.filter, "options", None)
+        misfit = MapMisfit(self.tagmap, self.calibration.camera, fo.map_misfit if fo is not None else None)
+        return VisionOnlyEstimator(self.calibration.extrinsics.T_imu_cam, vo, misfit)
 
     # -- events -------------------------------------------------------------------------
     def process_imu(self, sample: ImuSample) -> None:

@@ -195,8 +195,13 @@ class VisionOnlyEstimator:
     options : VisionOnlyOptions or None
     """
 
-    def __init__(self, T_imu_cam: Pose | None = None, options: VisionOnlyOptions | None = None):
+    def __init__(self, T_imu_cam: Pose | None = None, options: VisionOnlyOptions | None = None,
+                 misfit=None):
+        """``misfit``: a ``fusion.map_misfit.MapMisfit`` of the map the tag poses use, or None;
+        when the map does not fit itself, the position covariance is held at the floor it says
+        (a map error is the same in every frame: the tag poses' errors do not average out)."""
         self.options = options or VisionOnlyOptions()
+        self._misfit = misfit
         self._T_cam_imu = (T_imu_cam or Pose(np.eye(3), np.zeros(3))).inverse()
         o = self.options
         self._qa = o.accel_noise**2
@@ -300,6 +305,8 @@ class VisionOnlyEstimator:
             return self._initialize(t, tag_pose, self._restart)
         if tag_pose is None:
             return VisionUpdate(t, False, "no_tag_pose", estimate=self._estimate(t))
+        if self._misfit is not None:
+            self._misfit.add(t, tag_pose)
         if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
             return VisionUpdate(t, False, "ambiguous_single_tag", 1, estimate=self._estimate(t))
         T = tag_pose.T_world_cam
@@ -324,6 +331,8 @@ class VisionOnlyEstimator:
         IKH = np.eye(DIM) - K @ H
         self._P = IKH @ self._P @ IKH.T + K @ Rm @ K.T  # Joseph form: stays symmetric positive
         self._P = 0.5 * (self._P + self._P.T)
+        if self._misfit is not None:
+            self._P = self._misfit.floor(self._P, P_SL, tag_pose.n_tags)
         self._p = self._p + dx[P_SL]
         self._v = self._v + dx[V_SL]
         self._R = self._R @ exp_so3(dx[TH_SL])

@@ -117,3 +117,19 @@ def test_a_filter_on_a_map_off_by_centimetres_is_far_less_confidently_wrong():
     # every second (each from a widened fix, which is all that keeps that NEES near 3)
     assert rmse_w < 0.5 * rmse_x and 0.3 < nees_w < 6.0, runs
     assert st_w["reinit_count"] < st_x["reinit_count"], runs
+
+
+def test_the_camera_only_estimator_holds_the_misfit_floor_too():
+    from fusion.vision_only import P_SL as VP_SL
+    from fusion.vision_only import VisionOnlyEstimator
+
+    m = MapMisfit(_map(), CameraCalibration(), MapMisfitOptions(min_fixes=5, window_s=0.3))
+    est = VisionOnlyEstimator(misfit=m)
+    for k in range(20):  # a map that fits
+        est.add_frame(k * 33_000_000, _fix(0.2, at=(0.001 * k, 0.0, -2.0)))
+    free = float(np.max(np.diag(est._P)[VP_SL]))
+    assert m.sigma_m == 0.0
+    for k in range(20, 60):  # ... and one that does not: 4 px misfits
+        est.add_frame(k * 33_000_000, _fix(4.0, at=(0.001 * k, 0.0, -2.0)))
+    assert m.sigma_m > 0.005
+    assert free < m.sigma_m**2 / 3 <= float(np.min(np.diag(est._P)[VP_SL])) + 1e-12
