@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import bisect
 import logging
+import threading
 
 import numpy as np
 
@@ -25,6 +26,10 @@ from fusion.propagate import covariance_step, nominal_step, readings_at
 from fusion.state import P_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
+
+# The pipeline thread steps and updates entries while outputs' threads read estimates (their
+# covariance resolved on read): a pending covariance is resolved, set or re-stepped under this.
+_RESOLVE_LOCK = threading.Lock()
 
 
 class HistoryEntry:
@@ -63,13 +68,16 @@ class HistoryEntry:
     @property
     def P(self) -> np.ndarray | None:
         if self._pending is not None:
-            self._resolve()
+            with _RESOLVE_LOCK:
+                if self._pending is not None:
+                    self._resolve()
         return self._P
 
     @P.setter
     def P(self, P: np.ndarray | None) -> None:
-        self._P = P
-        self._pending = None
+        with _RESOLVE_LOCK:
+            self._pending = None
+            self._P = P
 
     @property
     def covariance_pending(self) -> bool:
@@ -82,8 +90,9 @@ class HistoryEntry:
         of an IMU gap, applied after the step."""
         self.x, kin = nominal_step(prev.x, 0.5 * (prev.accel + self.accel), 0.5 * (prev.gyro + self.gyro),
                                    dt, noise.gravity)
-        self._P = None
-        self._pending = (prev, prev.x, kin, dt, noise, gap)
+        with _RESOLVE_LOCK:  # pending first: a reader in between resolves it rather than see None
+            self._pending = (prev, prev.x, kin, dt, noise, gap)
+            self._P = None
 
     def _resolve(self) -> None:
         # Walk back to the newest entry whose covariance is known, then step forward: a loop, not

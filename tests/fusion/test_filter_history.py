@@ -133,3 +133,40 @@ def test_a_late_frame_re_propagated_across_an_imu_gap_keeps_its_widening():
                      (end.t_ns - prev.t_ns) * 1e-9, f.options.noise)
     assert np.array_equal(end.P, f._gap_inflated(P, end.gap_s))
     assert not np.allclose(end.P, P)  # the widening is there, not dropped by the re-propagation
+
+
+def test_estimates_read_from_another_thread_while_the_filter_runs():
+    """Outputs read estimates on their own threads (their covariance is resolved on read) while
+    the pipeline thread steps and updates the history: no reader error, no torn covariance."""
+    import threading
+
+    events, cam, tm, ext = _events()
+    f = PoseFilter(cam, tm, ext)
+    stop, errors, reads = threading.Event(), [], [0]
+
+    def reader():
+        while not stop.is_set():
+            try:
+                e = f.estimate()
+                if e is not None:
+                    assert e.P is not None and np.all(np.isfinite(e.P))
+                    reads[0] += 1
+            except Exception as exc:  # noqa: BLE001 - any error of the reader fails the test
+                errors.append(repr(exc))
+                return
+
+    threads = [threading.Thread(target=reader)]
+    for t in threads:
+        t.start()
+    try:
+        for ev in events[:len(events) // 2]:
+            if ev[0] == "imu":
+                f.add_imu(ev[1])
+            else:
+                f.add_frame(ev[1], ev[2], ev[3])
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(5.0)
+    assert not errors, errors[:3]
+    assert reads[0] > 10
