@@ -45,25 +45,27 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def exp_so3(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vector (3,) rad -> rotation matrix (3, 3)."""
-    x, y, z = np.asarray(rotvec, dtype=float).tolist()
+def exp_so3_rows(x: float, y: float, z: float) -> tuple:
+    """Rodrigues on floats: the rotation matrix of rotation vector (x, y, z) rad, row-major (9,)
+    (``exp_so3``'s numbers, without the array: the IMU step runs on floats)."""
     t2 = x * x + y * y + z * z
     if not math.isfinite(t2):
-        return np.full((3, 3), math.nan)  # as numpy would: a broken state is caught downstream
+        return (math.nan,) * 9  # as numpy would: a broken state is caught downstream
     if t2 < 1e-16:
         a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
     else:
         t = math.sqrt(t2)
         a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
     xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    return np.array(
-        [
-            [1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
-            [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x],
-            [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)],
-        ]
-    )
+    return (1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y,
+            b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x,
+            b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))
+
+
+def exp_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vector (3,) rad -> rotation matrix (3, 3)."""
+    x, y, z = np.asarray(rotvec, dtype=float).tolist()
+    return np.array(exp_so3_rows(x, y, z)).reshape(3, 3)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:

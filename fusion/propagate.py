@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from core.geometry import quat_to_rotmat_rows, skew
+from core.geometry import exp_so3_rows, quat_to_rotmat_rows, skew
 from fusion.noise import ImuNoise
 from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
 
@@ -152,7 +152,7 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
     h = 0.5 * dt
-    E = _rodrigues(h * wx, h * wy, h * wz)
+    E = exp_so3_rows(h * wx, h * wy, h * wz)
     e00, e01, e02, e10, e11, e12, e20, e21, e22 = E
     m00 = r00 * e00 + r01 * e10 + r02 * e20
     m01 = r00 * e01 + r01 * e11 + r02 * e21
@@ -197,22 +197,6 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     q = np.array([nw / n, nx / n, ny / n, nz / n])
     x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain)
     return x_new, R, E, R_mid, a_imu, w_imu, u, f_world
-
-
-def _rodrigues(x: float, y: float, z: float) -> tuple:
-    """``core.geometry.exp_so3`` on floats: the rotation matrix of a rotation vector, row-major."""
-    t2 = x * x + y * y + z * z
-    if not math.isfinite(t2):
-        return (math.nan,) * 9  # a broken state stays NaN (the filter reinitialises on it)
-    if t2 < 1e-16:
-        a, b = 1.0, 0.5  # sin(t)/t and (1 - cos t)/t^2 to second order
-    else:
-        t = math.sqrt(t2)
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
-    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    return (1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y,
-            b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x,
-            b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))
 
 
 @lru_cache(maxsize=64)  # most steps have the same dt (read-only arrays: shared between calls)
