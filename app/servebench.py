@@ -314,17 +314,10 @@ def measure_serve(rec: Path, clients: int, warmup_s: float, window_s: float) -> 
 
 
 def write_tank_recording(path: Path, seconds: float, seed: int) -> None:
-    from app.commands.simulate import write_sim_events
-    from drivers.recording.writer import Recorder
+    from app.commands.simulate import record_sim
     from drivers.sim.rig import SimRig
 
-    rig = SimRig("tank", seed=seed, duration_s=seconds, realtime=False)
-    rec = Recorder(path, rig.calibration, rig.tagmap, image_format="jpeg", blocking=True, overwrite=True)
-    try:
-        write_sim_events(rig, rec)
-    finally:
-        rec.close()
-        rig.close()
+    record_sim(SimRig("tank", seed=seed, duration_s=seconds, realtime=False), path)
 
 
 def run_serve_bench(quick: bool, seed: int, *, clients: tuple[int, ...] = (0, 1, 3),

@@ -240,17 +240,10 @@ def cpu_burners(n: int):
 
 def record_scenario(opts: StressOptions, path: Path) -> None:
     """Simulate the scenario (offline, as fast as it renders) into an MCAP recording."""
-    from app.commands.simulate import write_sim_events
-    from drivers.recording.writer import Recorder
+    from app.commands.simulate import record_sim
     from drivers.sim.rig import SimRig
 
-    sim = SimRig(opts.scenario, seed=opts.seed, duration_s=opts.duration_s, realtime=False)
-    rec = Recorder(path, sim.calibration, sim.tagmap, image_format="jpeg", blocking=True, overwrite=True)
-    try:
-        write_sim_events(sim, rec)
-    finally:
-        rec.close()
-        sim.close()
+    record_sim(SimRig(opts.scenario, seed=opts.seed, duration_s=opts.duration_s, realtime=False), path)
 
 
 def run_live(opts: StressOptions, recording: Path) -> dict:

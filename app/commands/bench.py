@@ -238,22 +238,15 @@ def bench_uart(quick: bool, seed: int) -> dict:
 
 
 def bench_replay(quick: bool, seed: int, seconds: float) -> dict:
-    from app.commands.simulate import write_sim_events
+    from app.commands.simulate import record_sim
     from drivers.recording.replay import ReplayRig
-    from drivers.recording.writer import Recorder
     from drivers.sim.rig import SimRig
     from fusion.pipeline import run_headless
 
     seconds = min(seconds, 15.0) if quick else seconds
     with tempfile.TemporaryDirectory(prefix="seapose-bench-") as tmp:
         path = Path(tmp) / "tank.mcap"
-        rig = SimRig("tank", seed=seed, duration_s=seconds, realtime=False)
-        rec = Recorder(path, rig.calibration, rig.tagmap, image_format="jpeg", blocking=True, overwrite=True)
-        try:
-            write_sim_events(rig, rec)
-        finally:
-            rec.close()
-            rig.close()
+        record_sim(SimRig("tank", seed=seed, duration_s=seconds, realtime=False), path)
         s = run_headless(ReplayRig(path)).summary
         out = {"recording_s": seconds, "size_mb": round(path.stat().st_size / 1e6, 1),
                "wall_s": s["wall_s"], "speedup": s["speedup"], "frames": s["frames"],

@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from drivers.recording.writer import Recorder, RecorderError
+    from drivers.recording.writer import RecorderError
     from drivers.sim.rig import SimRig
 
     if args.duration is not None and not args.duration > 0:
@@ -68,16 +68,11 @@ def run(args) -> int:
             return 1
     wall0 = time.perf_counter()
     try:
-        rec = Recorder(out, rig.calibration, rig.tagmap, image_format=args.image_format, blocking=True,
-                       overwrite=True)
+        status = record_sim(rig, out, image_format=args.image_format)
     except RecorderError as exc:
+        rig.close()
         print(f"seapose simulate: {exc}", file=sys.stderr)
         return 1
-    try:
-        write_sim_events(rig, rec)
-    finally:
-        status = rec.close()
-        rig.close()
     status["wall_s"] = round(time.perf_counter() - wall0, 3)
     status["scenario"] = args.scenario
     status["seed"] = args.seed
@@ -85,6 +80,21 @@ def run(args) -> int:
     status["imu"] = "bno055" if rig.imu_enabled else "none"
     print(json.dumps(status))
     return 0 if status["state"] == "stopped" else 1
+
+
+def record_sim(rig, path: Path, *, image_format: str = "jpeg", calibration=None, **recorder_kw) -> dict:
+    """``rig``'s whole run into a new recording at ``path`` (overwritten), ground truth included,
+    under ``calibration`` (default the rig's); closes both. The recorder's closing status."""
+    from drivers.recording.writer import Recorder
+
+    rec = Recorder(path, calibration or rig.calibration, rig.tagmap, image_format=image_format, blocking=True,
+                   overwrite=True, **recorder_kw)
+    try:
+        write_sim_events(rig, rec)
+    finally:
+        status = rec.close()
+        rig.close()
+    return status
 
 
 def write_sim_events(rig, rec) -> None:

@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.simulate import write_sim_events
+from app.commands.simulate import record_sim
 from calibration_store.schema import Calibration, Extrinsics
 from core.geometry import Pose, log_so3, rpy_to_rotmat
-from drivers.recording.writer import Recorder
 from drivers.sim.rig import SimRig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,12 +38,7 @@ def main() -> int:
     base = SimRig("extrinsics", seed=args.seed, duration_s=args.duration)
     rig = base.with_calibration(Calibration(camera=base.calibration.camera, extrinsics=true_ext))
     given_cal = Calibration(camera=base.calibration.camera, extrinsics=given)
-    rec = Recorder(Path(args.out), given_cal, rig.tagmap, image_format="png", blocking=True, overwrite=True)
-    try:
-        write_sim_events(rig, rec)
-    finally:
-        rec.close()
-        rig.close()
+    record_sim(rig, Path(args.out), image_format="png", calibration=given_cal)
     p = subprocess.run([str(ROOT / ".venv/bin/seapose"), "calibrate", "extrinsics", args.out],
                        capture_output=True, text=True, cwd=ROOT)
     if p.returncode != 0:

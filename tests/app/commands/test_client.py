@@ -23,14 +23,11 @@ def _port() -> int:
 
 def _source_recording(path: Path) -> None:
     """A 3 s simulated dive (tags in view, so the filter publishes poses)."""
-    from app.commands.simulate import write_sim_events
-    from drivers.recording.writer import Recorder
+    from app.commands.simulate import record_sim
     from drivers.sim.rig import SimRig
 
-    rig = SimRig("tank", seed=0, duration_s=3.0, fps=10.0)  # light on CPU: the server replays it live
-    rec = Recorder(path, rig.calibration, rig.tagmap, image_format="png", blocking=True, min_free_bytes=0)
-    write_sim_events(rig, rec)
-    rec.close()
+    # light on CPU: the server replays it live
+    record_sim(SimRig("tank", seed=0, duration_s=3.0, fps=10.0), path, image_format="png", min_free_bytes=0)
 
 
 @pytest.fixture(scope="module")

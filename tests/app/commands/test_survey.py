@@ -15,18 +15,12 @@ from fusion.survey import pose_errors
 
 @pytest.fixture(scope="module")
 def survey_recording(tmp_path_factory):
-    from app.commands.simulate import write_sim_events
-    from drivers.recording.writer import Recorder
+    from app.commands.simulate import record_sim
     from drivers.sim.rig import SimRig
 
     path = tmp_path_factory.mktemp("survey") / "sweep.mcap"
     rig = SimRig("survey", seed=0, duration_s=60.0, fps=2.0, imu_hz=50.0)
-    rec = Recorder(path, rig.calibration, rig.tagmap, blocking=True, overwrite=True)
-    try:
-        write_sim_events(rig, rec)
-    finally:
-        rec.close()
-        rig.close()
+    record_sim(rig, path)
     return path, rig.scenario.tagmap, rig.tagmap
 
 
@@ -65,18 +59,12 @@ def test_replay_takes_another_tag_map(tmp_path, capsys):
     """`replay --tagmap` runs on that map (a surveyed one, sigmas and all), not the recording's."""
     from dataclasses import replace
 
-    from app.commands.simulate import write_sim_events
-    from drivers.recording.writer import Recorder
+    from app.commands.simulate import record_sim
     from drivers.sim.rig import SimRig
 
     path = tmp_path / "bench.mcap"
     rig = SimRig("bench", seed=0, duration_s=1.5)
-    rec = Recorder(path, rig.calibration, rig.tagmap, blocking=True, overwrite=True)
-    try:
-        write_sim_events(rig, rec)
-    finally:
-        rec.close()
-        rig.close()
+    record_sim(rig, path)
     tm = replace(rig.tagmap, tags=tuple(replace(t, sigma_position_m=(0.001,) * 3,
                                                 sigma_orientation_rad=(0.002,) * 3) for t in rig.tagmap.tags))
     mapped = tmp_path / "surveyed.json"
