@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import bisect
 import logging
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -68,6 +69,10 @@ class MapMisfit:
         self._t: list[int] = []
         self._rms: list[float] = []
         self._range: list[float] = []
+        # The same values kept sorted: a median at every fix is then an index, not a sort (np.median
+        # of the window's few hundred values at every frame cost more than the rest of the watch).
+        self._rms_sorted: list[float] = []
+        self._range_sorted: list[float] = []
         self.sigma_m = 0.0  # the map's implied position 1-sigma (0: the map fits)
         self.median_px: float | None = None
 
@@ -80,18 +85,27 @@ class MapMisfit:
         ranges = [float(np.linalg.norm(self._centres[i] - p)) for i in tag_pose.tag_ids if i in self._centres]
         if not ranges:
             return
+        if not math.isfinite(tag_pose.reproj_rms_px):
+            return  # no number to judge the map by (and the sorted windows need ordered values)
         k = bisect.bisect_right(self._t, t_ns)
+        rms, rng = float(tag_pose.reproj_rms_px), _median(sorted(ranges))
         self._t.insert(k, int(t_ns))
-        self._rms.insert(k, float(tag_pose.reproj_rms_px))
-        self._range.insert(k, float(np.median(ranges)))
+        self._rms.insert(k, rms)
+        self._range.insert(k, rng)
+        bisect.insort(self._rms_sorted, rms)
+        bisect.insort(self._range_sorted, rng)
         cut = bisect.bisect_left(self._t, self._t[-1] - int(o.window_s * 1e9))
         if cut:
+            for v in self._rms[:cut]:
+                del self._rms_sorted[bisect.bisect_left(self._rms_sorted, v)]
+            for v in self._range[:cut]:
+                del self._range_sorted[bisect.bisect_left(self._range_sorted, v)]
             del self._t[:cut], self._rms[:cut], self._range[:cut]
         if len(self._t) < o.min_fixes:
             return
-        m = float(np.median(self._rms))
+        m = _median(self._rms_sorted)
         self.median_px = m
-        sigma = 2.0 * m * float(np.median(self._range)) / self._f if m > o.min_px else 0.0
+        sigma = 2.0 * m * _median(self._range_sorted) / self._f if m > o.min_px else 0.0
         if (sigma > 0) != (self.sigma_m > 0):
             if sigma > 0:
                 log.warning("the tag map does not fit itself: multi-tag poses miss their corners by "
@@ -128,6 +142,13 @@ class MapMisfit:
         m = self.median_px
         return {"fixes": len(self._t), "median_reproj_px": None if m is None else round(m, 2),
                 "map_sigma_m": round(self.sigma_m, 4)}
+
+
+def _median(s: list[float]) -> float:
+    """The median of the sorted, non-empty ``s``: ``np.median``'s number (the mean of the middle
+    two for an even count), without its array and sort."""
+    n = len(s)
+    return s[n // 2] if n % 2 else (s[n // 2 - 1] + s[n // 2]) / 2
 
 
 def map_misfit_warning(status: dict) -> str:

@@ -133,3 +133,27 @@ def test_the_camera_only_estimator_holds_the_misfit_floor_too():
         est.add_frame(k * 33_000_000, _fix(4.0, at=(0.001 * k, 0.0, -2.0)))
     assert m.sigma_m > 0.005
     assert free < m.sigma_m**2 / 3 <= float(np.min(np.diag(est._P)[VP_SL])) + 1e-12
+
+
+def test_the_window_medians_are_numpy_medians_of_the_window():
+    """The watch keeps its windows sorted for the median at every fix: the numbers are np.median's
+    of the fixes in the window (odd and even counts, out-of-order times, fixes leaving the window)."""
+    cam = CameraCalibration()
+    m = MapMisfit(_map(), cam, MapMisfitOptions(min_fixes=1, window_s=0.5, min_px=0.1))
+    rng = np.random.default_rng(4)
+    kept: list[tuple[int, float, float]] = []
+    for k in range(300):
+        t = k * 10**7 + int(rng.integers(-3, 3)) * 10**7  # some out of order
+        rms = float(rng.choice([0.2, 0.5, 1.0, rng.uniform(0, 3)]))  # ties too
+        at = (float(rng.uniform(-1, 1)), 0.0, float(rng.uniform(-3, -1)))
+        m.add(t, _fix(rms, at=at))
+        centres = [np.array([0.2 * i, 0.0, 0.0]) for i in (1, 2, 3)]
+        kept.append((t, rms, float(np.median([np.linalg.norm(c - np.array(at)) for c in centres]))))
+        latest = max(x[0] for x in kept)
+        kept = [x for x in kept if x[0] >= latest - 5 * 10**8]
+        med = float(np.median([x[1] for x in kept]))
+        assert m.median_px == med
+        expect = 2.0 * med * float(np.median([x[2] for x in kept])) / m._f if med > 0.1 else 0.0
+        assert m.sigma_m == expect
+    m.add(10**10, _fix(float("nan")))  # no number: ignored, not a broken window
+    assert m.status()["fixes"] == len(kept)
