@@ -124,9 +124,14 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """
     if float(np.linalg.norm(dtheta)) < 1e-9:
         return P
-    G = np.eye(DIM)
-    G[TH_SL, TH_SL] = np.eye(3) - skew(0.5 * np.asarray(dtheta))
-    return G @ P @ G.T
+    # G differs from the identity in its attitude block only: G P G^T changes the attitude rows and
+    # columns alone (the numbers of the full product: the identity rows add exact zeros).
+    G_th = np.eye(3) - skew(0.5 * np.asarray(dtheta))
+    GP = P.copy()
+    GP[TH_SL] = G_th @ P[TH_SL]
+    out = GP.copy()
+    out[:, TH_SL] = GP[:, TH_SL] @ G_th.T
+    return out
 
 
 __all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "KA_SL", "DIM", "NominalState", "inject", "difference",

@@ -87,11 +87,24 @@ def _correspondences(
     return np.concatenate(obj), np.concatenate(img), tuple(ids)
 
 
-def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float) -> tuple[float, np.ndarray]:
-    """(reprojection RMS px, covariance of [dtheta (cam frame), p_world_cam] from the reprojection
-    Jacobian), from one projection."""
+def _project(obj, img, rvec, tvec, camera: CameraCalibration) -> tuple[float, np.ndarray]:
+    """(reprojection RMS px, d(uv) / d(rvec, tvec, ...) of the projection), from one projection:
+    the outlier check and the covariance share it when no tag is dropped."""
     proj, J = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    return _rms_of(proj, img), J
+
+
+def _rms_of(proj: np.ndarray, img: np.ndarray) -> float:
+    d = proj.reshape(-1, 2) - img
+    # np.mean's number (the sum over the count) without its overhead: this runs at every frame
+    return float(np.sqrt((d * d).sum(axis=1).sum() / d.shape[0]))
+
+
+def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
+         projection: tuple[float, np.ndarray] | None = None) -> tuple[float, np.ndarray]:
+    """(reprojection RMS px, covariance of [dtheta (cam frame), p_world_cam] from the reprojection
+    Jacobian), from one projection (``projection``: ``_project``'s at this solution, when made)."""
+    rms, J = projection if projection is not None else _project(obj, img, rvec, tvec, camera)
     J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
     JtJ = J.T @ J
     try:
@@ -123,7 +136,7 @@ def _left_jacobian(r: np.ndarray) -> np.ndarray:
 
 def _rms(obj, img, rvec, tvec, camera: CameraCalibration) -> float:
     proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
-    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    return _rms_of(proj, img)
 
 
 def _solve(obj, img, camera: CameraCalibration):
@@ -168,6 +181,7 @@ def estimate_camera_pose(
         return None
     rejected: list[int] = []
     ambiguity = 0.0
+    projection = None  # the joint solution's (RMS, Jacobian), when the outlier check made it
     if len(ids) == 1:
         # IPPE-square needs the tag's own frame: solve there, then move to world.
         tag = tagmap.by_id()[ids[0]]
@@ -191,9 +205,11 @@ def estimate_camera_pose(
             if sol is None:
                 return None
             rvec, tvec = sol
-            bad = None
-            if len(ids) >= 3 and _rms(obj, img, rvec, tvec, camera) > outlier_px:
-                bad = _outlier_tag(obj, img, len(ids), camera, outlier_px)
+            bad = projection = None
+            if len(ids) >= 3:
+                projection = _project(obj, img, rvec, tvec, camera)
+                if projection[0] > outlier_px:
+                    bad = _outlier_tag(obj, img, len(ids), camera, outlier_px)
             if bad is None:
                 break
             rejected.append(ids[bad])
@@ -206,6 +222,6 @@ def estimate_camera_pose(
     t_cw = tvec.ravel()
     if np.all((R_cw @ obj.T)[2] + t_cw[2] <= 0):
         return None  # every point behind the camera: a degenerate solution
-    rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px)
+    rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
                          cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected))

@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 _ZERO3 = np.zeros(3)
 _ZERO6 = np.zeros(6)
+_NEXT_CORNER = [1, 2, 3, 0]  # each corner's neighbour along the quad (np.roll by -1)
 
 
 @dataclass(frozen=True)
@@ -154,11 +155,13 @@ def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray,
     """
     n_t = obs.n // 4
     X = obs.obj_world.reshape(n_t, 4, 3)
-    dX = X - X.mean(axis=1, keepdims=True)  # (T, 4, 3)
+    dX = X - X.sum(axis=1, keepdims=True) / 4  # (T, 4, 3); np.mean's number, without its overhead
     Hp = H[:, P_SL].reshape(n_t, 4, 2, 3)
     j = -np.einsum("tcij,tcj->tci", Hp, dX).reshape(n_t, 8)
     img = obs.img_px.reshape(n_t, 4, 2)
-    side = np.mean(np.linalg.norm(np.roll(img, -1, axis=1) - img, axis=2), axis=1)  # px
+    # mean edge length, px (np.linalg.norm and np.mean's numbers: sqrt of the summed squares, sum / 4)
+    edge_vec = img[:, _NEXT_CORNER] - img
+    side = np.sqrt((edge_vec * edge_vec).sum(axis=2)).sum(axis=1) / 4
     margin = obs.margin if obs.margin is not None and len(obs.margin) == n_t else np.full(n_t, np.inf)
     edge = noise.edge_px * noise.edge_margin_ref / np.maximum(margin, 5.0)
     s2 = noise.scale_sigma**2 + (edge / np.maximum(side, 1.0)) ** 2
@@ -266,7 +269,7 @@ def tag_corner_update(
     Rb = Rb_all[keep]
     Rm = _block_diag(Rb)
     n_corners = 4 * n_tags
-    rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
+    rms = float(np.sqrt(np.sum(r0.reshape(-1, 2) ** 2, axis=1).sum() / n_corners))
     gate = chi2_gate(int(r0.size), gate_probability)
     try:
         # Only the information form (many rows) uses the inverse: the direct form factors S.
