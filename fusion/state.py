@@ -92,7 +92,8 @@ class NominalState:
 def inject(x: NominalState, dx: np.ndarray) -> NominalState:
     """Add an error-state correction ``dx`` (24,) to the nominal state (Sola 2017, eq. 282)."""
     dq = np.array([1.0, *(0.5 * dx[TH_SL])])
-    theta = float(np.linalg.norm(dx[TH_SL]))
+    th = dx[TH_SL]
+    theta = math.sqrt(th.dot(th))  # np.linalg.norm's number
     if theta > 1e-6:
         dq = np.array([np.cos(0.5 * theta), *(np.sin(0.5 * theta) / theta * dx[TH_SL])])
     return NominalState(

@@ -74,16 +74,18 @@ class TagResidualMonitor:
         obj = np.concatenate([self._geometry[int(d.id)][0] for d in mapped])
         T_cam_world = T_world_cam.inverse()
         p_cam = T_cam_world.apply(obj)
-        if np.any(p_cam[:, 2] <= 0.05):
+        if (p_cam[:, 2] <= 0.05).any():
             return  # a pose that puts seen tags behind the camera is not one to judge tags by
         uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.camera.K,
                                   self.camera.dist)
         uv = uv.reshape(-1, 4, 2)
-        rng = np.linalg.norm(p_cam.reshape(-1, 4, 3).mean(axis=1), axis=1)
+        # np.mean / np.linalg.norm's numbers without their overhead (this runs at every frame)
+        centre = p_cam.reshape(-1, 4, 3).sum(axis=1) / 4
+        rng = np.sqrt((centre * centre).sum(axis=1))
         f = 0.5 * (self.camera.fx + self.camera.fy)
         w = self.options.window
         r = np.stack([np.asarray(d.corners_px, float).reshape(4, 2) for d in mapped]) - uv
-        rms = np.sqrt(np.mean(np.sum(r * r, axis=2), axis=1))
+        rms = np.sqrt((r * r).sum(axis=2).sum(axis=1) / 4)
         with self._lock:
             for k, d in enumerate(mapped):
                 tid = int(d.id)

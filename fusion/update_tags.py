@@ -16,6 +16,7 @@ iterated (IEKF) when the correction is large (after an outage).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -140,8 +141,8 @@ def corner_sigmas(x: NominalState, T_imu_cam: Pose, obs: CornerObservations, p_c
     """Per-corner pixel sigma (N,), px, from range and viewing angle."""
     p_world_cam = x.p_world_imu + x.R_world_imu @ T_imu_cam.t
     ray = p_world_cam - obs.obj_world
-    rng = np.linalg.norm(ray, axis=1)
-    cosv = np.abs(np.sum(ray * obs.normal_world, axis=1)) / np.maximum(rng, 1e-9)
+    rng = np.sqrt((ray * ray).sum(axis=1))  # np.linalg.norm's number, without its overhead
+    cosv = np.abs((ray * obs.normal_world).sum(axis=1)) / np.maximum(rng, 1e-9)
     return noise.base_px * (1.0 + rng / noise.range_ref_m) / np.sqrt(np.maximum(cosv, noise.cos_min))
 
 
@@ -241,8 +242,8 @@ def tag_corner_update(
     uv, H, p_cam = predict_corners(x, T_imu_cam, camera, obs.obj_world)
     n_all = obs.n // 4  # corners come in fours, tag after tag
     # A tag counts only if all its corners are well in front of the camera.
-    keep = np.all(p_cam[:, 2].reshape(n_all, 4) > 0.05, axis=1)  # (T,) per tag
-    if not np.any(keep):
+    keep = (p_cam[:, 2].reshape(n_all, 4) > 0.05).all(axis=1)  # (T,) per tag
+    if not keep.any():
         return TagUpdate(False, "behind_camera", x, P)
     sig = corner_sigmas(x, T_imu_cam, obs, p_cam, noise)
     r_all = (obs.img_px - uv).reshape(-1)
@@ -259,7 +260,7 @@ def tag_corner_update(
     bad = nis_b > chi2_gate(8, gate_probability)
     n_rej = int(bad.sum())
     keep[front[bad]] = False
-    if not np.any(keep):
+    if not keep.any():
         return TagUpdate(False, "all_tags_gated", x, P, n_rejected_tags=n_rej,
                          innovation_rms_px=float(np.sqrt(np.mean(r_all**2) * 2)), tag_nis=nis_b)
     corners = np.repeat(keep, 4)
@@ -283,7 +284,7 @@ def tag_corner_update(
     dx, P_post, it = res.x, res.P, 1
     # Iterated EKF: relinearise at the updated state while the correction keeps moving.
     obj_k = img_k = None
-    while it < max_iterations and np.linalg.norm(dx[:9]) > iterate_threshold:
+    while it < max_iterations and _norm(dx[:9]) > iterate_threshold:
         if obj_k is None:
             obj_k, img_k = obs.obj_world[corners], obs.img_px[corners]
         xi = inject(x, dx)
@@ -302,6 +303,11 @@ def tag_corner_update(
     P_post = reset_covariance(P_post, dx[TH_SL])
     return TagUpdate(True, "ok", x_post, P_post, n_tags, n_corners, n_rej, rms, res.mahalanobis,
                      float(np.sqrt(gate)), r0, it, nis_b)
+
+
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a 1-D float vector (the same number: sqrt of its dot with itself)."""
+    return math.sqrt(v.dot(v))
 
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:
