@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.special import chdtri
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,28 @@ class EkfUpdate:
 # at 48 rows and 86 vs 329 us at 96 (where OpenBLAS starts threading the m x m factorisation,
 # which costs milliseconds on a busy 2-core machine); below it the direct form is (53 vs 72 us at 32).
 INFO_FORM_MIN_ROWS = 40
+
+
+def spd_inverse(A: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive definite ``A`` from its Cholesky factor:
+    ``L^-T L^-1``, with LAPACK's triangular inverse (``dtrtri``).
+
+    Three times cheaper than ``numpy.linalg.cholesky`` then ``numpy.linalg.inv`` of the factor at
+    the 8-48 rows of a frame's update (a general LU of a triangular matrix; measured 56 vs 187 us
+    at 32 rows), and cheaper than ``numpy.linalg.inv`` of ``A`` itself.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If ``A`` is not positive definite (a NaN in it gives NaNs, as numpy's would).
+    """
+    L, info = lapack.dpotrf(A, lower=1, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+    Li, info = lapack.dtrtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular Cholesky factor")
+    return Li.T @ Li
 
 
 def _is_diagonal(R: np.ndarray) -> bool:
@@ -120,11 +143,14 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         Pn = P / np.outer(d, d)
         Hn = H * d  # H D
         HtW = Hn.T * w if diagonal else Hn.T @ R_inv
-        A = np.linalg.inv(Pn) + HtW @ Hn
+        try:
+            Pn_inv = spd_inverse(Pn)
+        except np.linalg.LinAlgError:
+            # a P a little off positive definite (rounding): A below can still be, as before
+            Pn_inv = np.linalg.inv(Pn)
+        A = Pn_inv + HtW @ Hn
         A = 0.5 * (A + A.T)
-        L = np.linalg.cholesky(A)  # raises LinAlgError if not PD
-        Li = np.linalg.inv(L)
-        Ainv = Li.T @ Li
+        Ainv = spd_inverse(A)  # raises LinAlgError if not PD
         K = d[:, None] * (Ainv @ HtW)  # D A^-1 (H D)^T W
         b = HtW @ r
         rWr = r @ (w * r) if diagonal else r @ (R_inv @ r)
@@ -132,9 +158,7 @@ def ekf_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np
         KR = K * np.diagonal(R) if diagonal else K @ R
     else:
         S = H @ P @ H.T + R
-        L = np.linalg.cholesky(S)
-        Li = np.linalg.inv(L)
-        Sinv = Li.T @ Li
+        Sinv = spd_inverse(S)  # raises LinAlgError if not PD
         K = P @ H.T @ Sinv
         nis = float(r @ Sinv @ r)
         KR = K @ R

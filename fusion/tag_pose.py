@@ -27,6 +27,7 @@ import numpy as np
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose, skew
 from fusion.detect import Detection
+from fusion.ekf import spd_inverse
 from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)
@@ -108,8 +109,8 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
     J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
     JtJ = J.T @ J
     try:
-        cov_rt = sigma_px**2 * np.linalg.inv(JtJ)
-    except np.linalg.LinAlgError:
+        cov_rt = sigma_px**2 * spd_inverse(JtJ)
+    except np.linalg.LinAlgError:  # a degenerate view: no information on some direction
         return rms, np.eye(6) * 1e6
     # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam. With the left
     # Jacobian Jl of SO(3), R_cw(r + dr) = exp(Jl dr) R_cw(r), so R_world_cam gains exp(-Jl dr) on
