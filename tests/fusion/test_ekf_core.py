@@ -9,11 +9,11 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from calibration_store.schema import CameraCalibration, Extrinsics
-from core.geometry import Pose, exp_so3, log_so3
-from fusion.ekf import chi2_gate, ekf_update
+from core.geometry import Pose, exp_so3, log_so3, skew
+from fusion.ekf import chi2_gate, ekf_update, spd_inverse
 from fusion.noise import ImuNoise
 from fusion.propagate import propagate
-from fusion.state import DIM, NominalState, difference, inject
+from fusion.state import DIM, TH_SL, NominalState, difference, inject, reset_covariance
 from fusion.update_tags import predict_corners, tag_pose_update
 from tests.fusion.ekf_truth_harness import G, Trajectory, wall_tagmap
 
@@ -215,3 +215,27 @@ def test_update_holds_zero_variance_states(rows):
     assert np.allclose(full.x[:6], sub.x) and np.all(full.x[6:] == 0.0)
     assert np.allclose(full.P[:6, :6], sub.P) and np.all(full.P[6:] == 0.0)
     assert full.nis == pytest.approx(sub.nis)
+
+
+def test_spd_inverse_is_the_inverse_and_refuses_what_is_not_positive_definite():
+    rng = np.random.default_rng(7)
+    for m in (6, 8, 32, 48):
+        A = _random_spd(rng, m)
+        assert np.allclose(spd_inverse(A) @ A, np.eye(m), atol=1e-9)
+    indefinite = np.diag([1.0, -1e-9, 2.0])
+    with pytest.raises(np.linalg.LinAlgError):
+        spd_inverse(indefinite)
+
+
+def test_attitude_reset_touches_only_the_attitude_rows_and_columns():
+    """``reset_covariance`` works on the attitude block alone: the numbers of the full G P G^T."""
+    rng = np.random.default_rng(8)
+    P = _random_spd(rng, DIM)
+    dtheta = np.array([0.01, -0.02, 0.005])
+    G_full = np.eye(DIM)
+    G_full[TH_SL, TH_SL] = np.eye(3) - skew(0.5 * dtheta)
+    out = reset_covariance(P, dtheta)
+    assert np.allclose(out, G_full @ P @ G_full.T, rtol=1e-13, atol=1e-15)
+    rest = np.r_[0:6, 9:DIM]
+    assert np.array_equal(out[np.ix_(rest, rest)], P[np.ix_(rest, rest)])
+    assert reset_covariance(P, np.zeros(3)) is P
