@@ -91,15 +91,17 @@ class NominalState:
 
 def inject(x: NominalState, dx: np.ndarray) -> NominalState:
     """Add an error-state correction ``dx`` (24,) to the nominal state (Sola 2017, eq. 282)."""
-    dq = np.array([1.0, *(0.5 * dx[TH_SL])])
     th = dx[TH_SL]
     theta = math.sqrt(th.dot(th))  # np.linalg.norm's number
     if theta > 1e-6:
-        dq = np.array([np.cos(0.5 * theta), *(np.sin(0.5 * theta) / theta * dx[TH_SL])])
+        dq = [float(np.cos(0.5 * theta)), *(np.sin(0.5 * theta) / theta * th).tolist()]
+    else:
+        dq = [1.0, *(0.5 * th).tolist()]
     return NominalState(
         x.p_world_imu + dx[P_SL],
         x.v_world + dx[V_SL],
-        quat_normalize(quat_mul(x.q_world_imu_wxyz, dq)),
+        # on Python floats: the same products as on numpy scalars, without their overhead
+        quat_normalize(quat_mul(x.q_world_imu_wxyz.tolist(), dq)),
         x.gyro_bias + dx[BG_SL],
         x.accel_bias + dx[BA_SL],
         x.accel_gain + dx[KA_SL].reshape(3, 3),
