@@ -38,7 +38,7 @@ from fusion.filter_types import (
 )
 from fusion.map_misfit import MapMisfit
 from fusion.propagate import propagate_nominal, readings_at
-from fusion.state import P_SL, NominalState
+from fusion.state import P_SL, TH_SL, NominalState
 from fusion.update_attitude import YawOffsetEstimator, attitude_update
 from fusion.update_tags import CornerNoise, TagUpdate, corner_observations, tag_corner_update, tag_pose_update
 
@@ -244,7 +244,9 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, noise,
                                     o.gate_probability, o.max_iterations)
         if res.accepted:
-            e.x, e.P = res.x, self._misfit.floor(res.P, P_SL, res.n_tags)
+            sig_att = math.sqrt(max(float(np.trace(res.P[TH_SL, TH_SL])) / 3.0, 0.0))
+            e.x, e.P = res.x, self._misfit.floor_fix(res.P, P_SL, res.x.T_world_imu @ self._T_imu_cam,
+                                                     obs.obj_world, sig_att)
         return res
 
 

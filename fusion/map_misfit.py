@@ -7,25 +7,35 @@ pixels (about 7 px on the simulated ``survey`` map, tags off by up to 5 cm and 3
 1.5-2 m). A filter that takes such a map as exact is confidently wrong: on that map it was 94 cm
 RMSE with a position NEES of 650.
 
-``MapMisfit`` keeps the reprojection RMS and the median tag range of the fixes of at least
-``min_tags`` tags over the last ``window_s`` seconds. When their median RMS exceeds ``min_px``,
-it gives the 1-sigma of tag position the misfit implies for the tags that carry none of their
-own: twice the misfit at the fixes' median range, ``2 * rms * range / f`` (the pose fit absorbs
-part of the tags' errors, and a map error moves a tag's four corners together). The filter adds
-it to those tags' measurement noise (``fusion.update_tags``'s map sigma) and holds its position
-covariance at no less than that sigma squared over the tags used: the same tags' map errors do
-not average out over frames.
+``MapMisfit`` keeps the fixes of at least ``min_tags`` tags over the last ``window_s`` seconds.
+When their median reprojection RMS exceeds ``min_px``, it gives the 1-sigma of tag position the
+misfit implies for the tags that carry none of their own. A least-squares pose absorbs the part of
+the tags' errors that a camera move explains; what it leaves, for tags each off by ``sigma`` in
+every axis, is ``sigma^2 |(I - H) G|^2`` (``G``: the corners' Jacobian in the tags' positions,
+``H``: the fit's hat matrix), so each fix's residual sum of squares over that gain estimates
+``sigma^2``, and the window's median is taken. On the simulated tape-measured map (tags off by
+1.85 cm RMS an axis) it reads 1.68 cm.
+
+The filter adds that sigma to those tags' measurement noise (``fusion.update_tags``'s map sigma)
+and holds its position covariance at no less than what the same map error does to a fix of the
+tags it used (``floor_fix``): the same tags' map errors do not average out over frames. The error
+a fix takes from the map is mostly its attitude's, times the range; the EKF knows its attitude
+beside the tags (gravity, the gyroscope), so its floor is that of a fix with the filter's attitude
+sigma as a prior, while the camera-only estimator takes the whole fix's.
 """
 
 from __future__ import annotations
 
 import bisect
 import logging
+import math
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from calibration_store.schema import CameraCalibration, TagMap
+from core.geometry import skew
 from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)
@@ -63,11 +73,12 @@ class MapMisfit:
 
     def __init__(self, tagmap: TagMap, camera: CameraCalibration, options: MapMisfitOptions | None = None):
         self.options = options or MapMisfitOptions()
-        self._centres = {i: c.mean(axis=0) for i, (c, _) in tag_geometry(tagmap).items()}
-        self._f = 0.5 * (float(camera.K[0, 0]) + float(camera.K[1, 1]))
+        geometry = tag_geometry(tagmap)
+        self._corners = {i: c for i, (c, _) in geometry.items()}
+        self._K, self._dist = camera.K, camera.dist
         self._t: list[int] = []
         self._rms: list[float] = []
-        self._range: list[float] = []
+        self._var: list[float] = []  # each fix's implied tag-position variance, m^2
         self.sigma_m = 0.0  # the map's implied position 1-sigma (0: the map fits)
         self.median_px: float | None = None
 
@@ -76,22 +87,28 @@ class MapMisfit:
         o = self.options
         if tag_pose is None or tag_pose.n_tags < o.min_tags:
             return
-        p = tag_pose.T_world_cam.t
-        ranges = [float(np.linalg.norm(self._centres[i] - p)) for i in tag_pose.tag_ids if i in self._centres]
-        if not ranges:
+        n_mapped = sum(1 for i in tag_pose.tag_ids if i in self._corners)
+        if n_mapped < o.min_tags:
             return
+        rms = float(tag_pose.reproj_rms_px)
+        var = 0.0
+        if rms > 0.5 * o.min_px:  # a fix that fits (most, on a good map) implies no map error worth the cost
+            sens = self._sensitivity(tag_pose.T_world_cam, self.corners(tag_pose.tag_ids))
+            if sens is None:
+                return
+            var = rms**2 * 4 * n_mapped / sens[0]  # the RMS is over corners
         k = bisect.bisect_right(self._t, t_ns)
         self._t.insert(k, int(t_ns))
-        self._rms.insert(k, float(tag_pose.reproj_rms_px))
-        self._range.insert(k, float(np.median(ranges)))
+        self._rms.insert(k, rms)
+        self._var.insert(k, var)
         cut = bisect.bisect_left(self._t, self._t[-1] - int(o.window_s * 1e9))
         if cut:
-            del self._t[:cut], self._rms[:cut], self._range[:cut]
+            del self._t[:cut], self._rms[:cut], self._var[:cut]
         if len(self._t) < o.min_fixes:
             return
         m = float(np.median(self._rms))
         self.median_px = m
-        sigma = 2.0 * m * float(np.median(self._range)) / self._f if m > o.min_px else 0.0
+        sigma = math.sqrt(float(np.median(self._var))) if m > o.min_px else 0.0
         if (sigma > 0) != (self.sigma_m > 0):
             if sigma > 0:
                 log.warning("the tag map does not fit itself: multi-tag poses miss their corners by "
@@ -100,6 +117,56 @@ class MapMisfit:
             else:
                 log.info("the tag map fits again (%.1f px)", m)
         self.sigma_m = sigma
+
+    def corners(self, tag_ids) -> np.ndarray:
+        """The world corners (4 n, 3) of the mapped ones of ``tag_ids``."""
+        got = [self._corners[i] for i in tag_ids if i in self._corners]
+        return np.concatenate(got) if got else np.zeros((0, 3))
+
+    def _sensitivity(self, T_world_cam, obj: np.ndarray, attitude_sigma_rad: float | None = None
+                     ) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """How tag-position errors show in a fix of the tags whose corners are ``obj`` (4 n, 3)
+        from ``T_world_cam``, per tag
+        off by 1 m of isotropic error, linearised there: (the residual sum of squares, px^2, they
+        leave after the pose fit; the covariance (3, 3) of the fix's camera position they cause,
+        with the attitude known to ``attitude_sigma_rad`` beside the tags (None: not)). A least-squares pose
+        absorbs the part of the map error a camera move explains, leaving ``(I - H) G`` of it,
+        with ``G`` the corners' Jacobian in the tags' positions and ``H`` the fit's hat matrix."""
+        n = len(obj) // 4
+        if n < 2:
+            return None
+        T_cw = T_world_cam.inverse()
+        rvec = cv2.Rodrigues(T_cw.R)[0]
+        _, J = cv2.projectPoints(obj, rvec, T_cw.t, self._K, self._dist)
+        J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
+        # A tag moved by dX moves its corners as dp_cam = R_cw dX: d(uv)/dX = d(uv)/dtvec R_cw.
+        G = np.zeros((8 * n, 3 * n))
+        Jt = J[:, 3:6] @ T_cw.R
+        for k in range(n):
+            G[8 * k:8 * k + 8, 3 * k:3 * k + 3] = Jt[8 * k:8 * k + 8]
+        JtJ = J.T @ J
+        try:
+            B = np.linalg.solve(JtJ, J.T @ G)  # (6, 3n): the fix's move per tag move
+            if attitude_sigma_rad is None:
+                B_t = B
+            else:
+                # the attitude known to attitude_sigma_rad beside the tags, in the fit's px^2 units
+                # (the corners' residual scale: the map error at the corners, sigma * f / range)
+                w = (self.sigma_m * float(self._K[0, 0]) / max(float(np.median(
+                    np.linalg.norm(obj @ T_cw.R.T + T_cw.t, axis=1))), 0.1)) ** 2 + 1e-12
+                Lam = np.zeros((6, 6))
+                Lam[:3, :3] = np.eye(3) * (w / max(attitude_sigma_rad, 1e-6) ** 2)
+                B_t = np.linalg.solve(JtJ + Lam, J.T @ G)
+        except np.linalg.LinAlgError:
+            return None
+        gain = float(np.sum((G - J @ B) ** 2))
+        if not gain > 0:
+            return None
+        # p_world_cam = -R_cw^T t moves by -R_wc ([t]x Jl dr + dt); Jl ~ I for these small moves
+        R_wc = T_cw.R.T
+        dp = -R_wc @ (B[3:] + skew(T_cw.t) @ B[:3])
+        dp_t = -R_wc @ (B_t[3:] + skew(T_cw.t) @ B_t[:3])
+        return gain, dp @ dp.T, dp_t @ dp_t.T
 
     def widen(self, obs):
         """``obs`` (``CornerObservations``) with the implied sigma on tags without a map sigma."""
@@ -115,19 +182,37 @@ class MapMisfit:
         """``P`` with the variances of ``sl`` (the position) at least sigma^2 / ``n_tags``."""
         if self.sigma_m <= 0 or n_tags < 1:
             return P
-        lo = self.sigma_m**2 / n_tags
-        idx = np.arange(sl.start, sl.stop)
-        d = P[idx, idx]
-        if np.all(d >= lo):
+        return _floor_diag(P, sl, np.full(3, self.sigma_m**2 / n_tags))
+
+    def floor_fix(self, P: np.ndarray, sl: slice, T_world_cam, obj: np.ndarray,
+                  attitude_sigma_rad: float | None = None) -> np.ndarray:
+        """``P`` with the variances of ``sl`` (the position) at least what the map error causes in
+        a fix of the tags whose world corners are ``obj`` (4 n, 3) from ``T_world_cam``
+        (``_sensitivity``: the fix's geometry, lever arms and all; ``attitude_sigma_rad``: the
+        attitude known that well beside the tags), or sigma^2 for a single tag (which moves with
+        its tag)."""
+        if self.sigma_m <= 0 or len(obj) < 4:
             return P
-        P = P.copy()
-        P[idx, idx] = np.maximum(d, lo)
-        return P
+        sens = self._sensitivity(T_world_cam, obj, attitude_sigma_rad) if len(obj) >= 8 else None
+        if sens is None:
+            return self.floor(P, sl, 1)
+        return _floor_diag(P, sl, self.sigma_m**2 * np.diag(sens[2]))
 
     def status(self) -> dict:
         m = self.median_px
         return {"fixes": len(self._t), "median_reproj_px": None if m is None else round(m, 2),
                 "map_sigma_m": round(self.sigma_m, 4)}
+
+
+def _floor_diag(P: np.ndarray, sl: slice, lo: np.ndarray) -> np.ndarray:
+    """``P`` with the variances of ``sl`` at least ``lo``."""
+    idx = np.arange(sl.start, sl.stop)
+    d = P[idx, idx]
+    if np.all(d >= lo):
+        return P
+    P = P.copy()
+    P[idx, idx] = np.maximum(d, lo)
+    return P
 
 
 def map_misfit_warning(status: dict) -> str:

@@ -332,7 +332,8 @@ class VisionOnlyEstimator:
         self._P = IKH @ self._P @ IKH.T + K @ Rm @ K.T  # Joseph form: stays symmetric positive
         self._P = 0.5 * (self._P + self._P.T)
         if self._misfit is not None:
-            self._P = self._misfit.floor(self._P, P_SL, tag_pose.n_tags)
+            self._P = self._misfit.floor_fix(self._P, P_SL, tag_pose.T_world_cam,
+                                             self._misfit.corners(tag_pose.tag_ids))
         self._p = self._p + dx[P_SL]
         self._v = self._v + dx[V_SL]
         self._R = self._R @ exp_so3(dx[TH_SL])

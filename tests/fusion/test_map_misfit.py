@@ -29,26 +29,69 @@ def _map() -> TagMap:
                              for i in range(1, 5)))
 
 
-def test_misfit_needs_enough_inconsistent_multi_tag_fixes():
+def _grid_map() -> TagMap:
+    """Six 10 cm tags on a 3 x 2 grid in the z = 0 plane."""
+    return TagMap(tags=tuple(Tag(1 + i, 0.1, Pose(np.eye(3), np.array([0.3 * (i % 3), 0.3 * (i // 3), 0.0])))
+                             for i in range(6)))
+
+
+def _shifted(tm: TagMap, sigma_m: float, seed: int) -> TagMap:
+    """``tm`` with every tag moved by ``sigma_m`` (1-sigma) in each axis."""
+    rng = np.random.default_rng(seed)
+    return TagMap(tags=tuple(replace(t, T_world_tag=Pose(t.T_world_tag.R, t.T_world_tag.t
+                                                         + rng.normal(0.0, sigma_m, 3)))
+                             for t in tm.tags))
+
+
+def _fixes(true_map: TagMap, used_map: TagMap, cam: CameraCalibration, n: int, seed: int):
+    """Tag poses against ``used_map`` from exact corners of ``true_map`` seen from 1.2-1.8 m."""
+    import cv2
+
+    from fusion.detect import Detection
+
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        c = np.array([0.3, 0.15, 0.0]) + np.array([*rng.uniform(-0.3, 0.3, 2), -rng.uniform(1.2, 1.8)])
+        R = exp_so3(rng.normal(0.0, 0.1, 3))  # looking along +z, at the tags
+        T_cw = Pose(R, c).inverse()
+        dets = []
+        for t in true_map.tags:
+            uv = cv2.projectPoints(t.corners_world(), cv2.Rodrigues(T_cw.R)[0], T_cw.t, cam.K, cam.dist)[0]
+            uv = uv.reshape(4, 2)
+            dets.append(Detection(t.id, uv, uv.mean(axis=0), 0, 50.0))
+        yield estimate_camera_pose(dets, used_map, cam, outlier_px=1e9)
+
+
+def test_misfit_reads_the_map_error_the_fixes_leave_and_ignores_a_map_that_fits():
     cam = CameraCalibration()
-    m = MapMisfit(_map(), cam, MapMisfitOptions(min_fixes=5, window_s=1.0))
-    for k in range(10):
-        m.add(k * 10**8, _fix(0.4))  # a map that fits: the detector's noise
-        m.add(k * 10**8 + 1, _fix(9.0, ids=(1, 2)))  # two tags say little: ignored
-        m.add(k * 10**8 + 2, None)
-    assert m.sigma_m == 0.0 and m.median_px == pytest.approx(0.4)
-    for k in range(10, 30):
-        m.add(k * 10**8, _fix(4.0))
-    # the old fixes left the 1 s window; twice the misfit at the fixes' median range, over f
-    r = float(np.median([np.linalg.norm(t.corners_world().mean(axis=0) - [0, 0, -2.0])
-                         for t in _map().tags[:3]]))
-    f = 0.5 * (cam.K[0, 0] + cam.K[1, 1])
-    assert m.sigma_m == pytest.approx(2 * 4.0 * r / f)
-    st = m.status()
+    true_map = _grid_map()
+    good = MapMisfit(true_map, cam, MapMisfitOptions(min_fixes=5))
+    for k, fix in enumerate(_fixes(true_map, true_map, cam, 30, 1)):
+        good.add(k * 10**8, fix)
+    assert good.sigma_m == 0.0 and good.median_px < 0.01
+    for sigma, seed in ((0.01, 2), (0.02, 3), (0.04, 4)):
+        wrong = _shifted(true_map, sigma, seed)
+        actual = float(np.sqrt(np.mean([np.square(a.T_world_tag.t - b.T_world_tag.t)
+                                        for a, b in zip(wrong.tags, true_map.tags, strict=True)])))
+        m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_px=0.5))
+        for k, fix in enumerate(_fixes(true_map, wrong, cam, 60, seed)):
+            m.add(k * 10**8, fix)
+        # the residual a fit leaves, over its gain, reads the tags' own error (not the misfit alone,
+        # which the pose absorbs part of): within 40 % of the draw's
+        assert 0.6 * actual < m.sigma_m < 1.4 * actual, (sigma, actual, m.sigma_m)
+    # two-tag fixes say little and are left out
+    m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_px=0.5))
+    two = TagMap(tags=wrong.tags[:2])
+    for k, fix in enumerate(_fixes(TagMap(tags=true_map.tags[:2]), two, cam, 20, 5)):
+        m.add(k * 10**8, fix)
+    assert m.status()["fixes"] == 0 and m.sigma_m == 0.0
+
+
+def test_the_misfit_warning_names_the_misfit_and_the_survey():
+    st = {"fixes": 30, "median_reproj_px": 4.0, "map_sigma_m": 0.02}
     json.dumps(st)
-    assert st["median_reproj_px"] == 4.0 and st["map_sigma_m"] > 0
     line = map_misfit_warning(st)
-    assert "4.0 px" in line and "seapose survey" in line
+    assert "4.0 px" in line and "2.0 cm" in line and "seapose survey" in line
 
 
 def test_widen_fills_only_tags_without_their_own_sigma_and_floor_only_raises():
