@@ -13,8 +13,7 @@ misfit implies for the tags that carry none of their own. A least-squares pose a
 the tags' errors that a camera move explains; what it leaves, for tags each off by ``sigma`` in
 every axis, is ``sigma^2 |(I - H) G|^2`` (``G``: the corners' Jacobian in the tags' positions,
 ``H``: the fit's hat matrix), so each fix's residual sum of squares over that gain estimates
-``sigma^2``, and the window's median is taken. On the simulated tape-measured map (tags off by
-1.85 cm RMS an axis) it reads 1.68 cm.
+``sigma^2``; the window's fixes are pooled (sums of both).
 
 The filter adds that sigma to those tags' measurement noise (``fusion.update_tags``'s map sigma)
 and holds its position covariance at no less than what the same map error does to a fix of the
@@ -39,6 +38,7 @@ from core.geometry import skew
 from fusion.tag_geometry import tag_geometry
 
 log = logging.getLogger(__name__)
+
 
 
 @dataclass(frozen=True)
@@ -78,11 +78,11 @@ class MapMisfit:
         self._K, self._dist = camera.K, camera.dist
         self._t: list[int] = []
         self._rms: list[float] = []
-        self._var: list[float] = []  # each fix's implied tag-position variance, m^2
-        # The same values kept sorted: a median at every fix is then an index, not a sort (np.median
+        self._rss: list[float] = []  # each fix's residual sum of squares, px^2 (0: a fix that fits)
+        self._gain: list[float] = []  # ... and what a 1 m map error would leave, px^2 / m^2
+        # The RMS values kept sorted: a median at every fix is then an index, not a sort (np.median
         # of the window's few hundred values at every frame cost more than the rest of the watch).
         self._rms_sorted: list[float] = []
-        self._var_sorted: list[float] = []
         self.sigma_m = 0.0  # the map's implied position 1-sigma (0: the map fits)
         self.median_px: float | None = None
 
@@ -96,31 +96,38 @@ class MapMisfit:
             return
         rms = float(tag_pose.reproj_rms_px)
         if not math.isfinite(rms):
-            return  # no number to judge the map by (and the sorted windows need ordered values)
-        var = 0.0
+            return  # no number to judge the map by (and the sorted window needs ordered values)
+        rss = rms**2 * 4 * n_mapped  # the RMS is over corners
+        gain = 0.0
         if rms > 0.5 * o.min_px:  # a fix that fits (most, on a good map) implies no map error worth the cost
             sens = self._sensitivity(tag_pose.T_world_cam, self.corners(tag_pose.tag_ids))
             if sens is None:
                 return
-            var = rms**2 * 4 * n_mapped / sens[0]  # the RMS is over corners
+            gain = sens[0]
+            loo = self._without_worst(tag_pose, sens[3], gain)
+            if loo is not None:
+                rss, gain = loo
+                rms = math.sqrt(rss / (4 * (n_mapped - 1)))
+        else:
+            rss = 0.0
         k = bisect.bisect_right(self._t, t_ns)
         self._t.insert(k, int(t_ns))
         self._rms.insert(k, rms)
-        self._var.insert(k, var)
+        self._rss.insert(k, rss)
+        self._gain.insert(k, gain)
         bisect.insort(self._rms_sorted, rms)
-        bisect.insort(self._var_sorted, var)
         cut = bisect.bisect_left(self._t, self._t[-1] - int(o.window_s * 1e9))
         if cut:
             for v in self._rms[:cut]:
                 del self._rms_sorted[bisect.bisect_left(self._rms_sorted, v)]
-            for v in self._var[:cut]:
-                del self._var_sorted[bisect.bisect_left(self._var_sorted, v)]
-            del self._t[:cut], self._rms[:cut], self._var[:cut]
+            del self._t[:cut], self._rms[:cut], self._rss[:cut], self._gain[:cut]
         if len(self._t) < o.min_fixes:
             return
         m = _median(self._rms_sorted)
         self.median_px = m
-        sigma = math.sqrt(_median(self._var_sorted)) if m > o.min_px else 0.0
+        # pooled over the window's fixes (sum of residuals over sum of gains): the same few tags
+        # seen for seconds may happen to fit each other, and a median would take their word
+        sigma = math.sqrt(sum(self._rss) / sum(self._gain)) if m > o.min_px and sum(self._gain) > 0 else 0.0
         if (sigma > 0) != (self.sigma_m > 0):
             if sigma > 0:
                 log.warning("the tag map does not fit itself: multi-tag poses miss their corners by "
@@ -130,18 +137,45 @@ class MapMisfit:
                 log.info("the tag map fits again (%.1f px)", m)
         self.sigma_m = sigma
 
+    def _without_worst(self, tag_pose, JG: tuple, gain: float) -> tuple[float, float] | None:
+        """(residual sum of squares, gain) of the fix refitted without its worst tag, when that
+        tag alone carries the misfit: the others then fit each other (their map error per unit
+        gain under a quarter of the whole fix's). One Gauss-Newton step from the joint solution."""
+        r = tag_pose.residuals_px
+        J, G = JG
+        n = len(tag_pose.tag_ids)
+        if r is None or n < 3 or r.shape[0] != 4 * n:
+            return None
+        r = r.reshape(-1)  # u, v per corner, as J's rows
+        per_tag = (r * r).reshape(n, 8).sum(axis=1)
+        w = int(np.argmax(per_tag))
+        keep = np.ones(8 * n, bool)
+        keep[8 * w:8 * w + 8] = False
+        Jo, ro = J[keep], r[keep]
+        Go = np.delete(G[keep], np.s_[3 * w:3 * w + 3], axis=1)
+        try:
+            ro = ro - Jo @ np.linalg.solve(Jo.T @ Jo, Jo.T @ ro)
+            g = float(np.sum((Go - Jo @ np.linalg.solve(Jo.T @ Jo, Jo.T @ Go)) ** 2))
+        except np.linalg.LinAlgError:
+            return None
+        rss = float(ro @ ro)
+        if not g > 0 or rss / g > 0.25 * float(per_tag.sum()) / gain:
+            return None
+        return rss, g
+
     def corners(self, tag_ids) -> np.ndarray:
         """The world corners (4 n, 3) of the mapped ones of ``tag_ids``."""
         got = [self._corners[i] for i in tag_ids if i in self._corners]
         return np.concatenate(got) if got else np.zeros((0, 3))
 
     def _sensitivity(self, T_world_cam, obj: np.ndarray, attitude_sigma_rad: float | None = None
-                     ) -> tuple[float, np.ndarray, np.ndarray] | None:
+                     ) -> tuple | None:
         """How tag-position errors show in a fix of the tags whose corners are ``obj`` (4 n, 3)
         from ``T_world_cam``, per tag
         off by 1 m of isotropic error, linearised there: (the residual sum of squares, px^2, they
         leave after the pose fit; the covariance (3, 3) of the fix's camera position they cause,
-        with the attitude known to ``attitude_sigma_rad`` beside the tags (None: not)). A least-squares pose
+        with the attitude known to ``attitude_sigma_rad`` beside the tags (None: not); the
+        Jacobians (J, G)). A least-squares pose
         absorbs the part of the map error a camera move explains, leaving ``(I - H) G`` of it,
         with ``G`` the corners' Jacobian in the tags' positions and ``H`` the fit's hat matrix."""
         n = len(obj) // 4
@@ -171,14 +205,15 @@ class MapMisfit:
                 B_t = np.linalg.solve(JtJ + Lam, J.T @ G)
         except np.linalg.LinAlgError:
             return None
-        gain = float(np.sum((G - J @ B) ** 2))
+        left = G - J @ B
+        gain = float(np.sum(left**2))
         if not gain > 0:
             return None
         # p_world_cam = -R_cw^T t moves by -R_wc ([t]x Jl dr + dt); Jl ~ I for these small moves
         R_wc = T_cw.R.T
         dp = -R_wc @ (B[3:] + skew(T_cw.t) @ B[:3])
         dp_t = -R_wc @ (B_t[3:] + skew(T_cw.t) @ B_t[:3])
-        return gain, dp @ dp.T, dp_t @ dp_t.T
+        return gain, dp @ dp.T, dp_t @ dp_t.T, (J, G)
 
     def widen(self, obs):
         """``obs`` (``CornerObservations``) with the implied sigma on tags without a map sigma."""

@@ -53,6 +53,8 @@ class TagPoseResult:
         (near 1: ambiguous). 0 for multi-tag solutions.
     rejected_ids : tuple[int, ...]
         Mapped tags seen but left out as outliers of the joint solution.
+    residuals_px : numpy.ndarray (4 n, 2) or None
+        The used corners' residuals, detected minus projected, px (``tag_ids``' order).
     """
 
     T_world_cam: Pose
@@ -61,6 +63,7 @@ class TagPoseResult:
     cov_cam: np.ndarray
     ambiguity: float = 0.0
     rejected_ids: tuple[int, ...] = ()
+    residuals_px: np.ndarray | None = None
 
     @property
     def n_tags(self) -> int:
@@ -88,11 +91,11 @@ def _correspondences(
     return np.concatenate(obj), np.concatenate(img), tuple(ids)
 
 
-def _project(obj, img, rvec, tvec, camera: CameraCalibration) -> tuple[float, np.ndarray]:
-    """(reprojection RMS px, d(uv) / d(rvec, tvec, ...) of the projection), from one projection:
-    the outlier check and the covariance share it when no tag is dropped."""
+def _project(obj, img, rvec, tvec, camera: CameraCalibration) -> tuple[float, np.ndarray, np.ndarray]:
+    """(reprojection RMS px, d(uv) / d(rvec, tvec, ...) of the projection, the projected corners),
+    from one projection: the outlier check and the covariance share it when no tag is dropped."""
     proj, J = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
-    return _rms_of(proj, img), J
+    return _rms_of(proj, img), J, proj
 
 
 def _rms_of(proj: np.ndarray, img: np.ndarray) -> float:
@@ -102,16 +105,18 @@ def _rms_of(proj: np.ndarray, img: np.ndarray) -> float:
 
 
 def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
-         projection: tuple[float, np.ndarray] | None = None) -> tuple[float, np.ndarray]:
+         projection: tuple[float, np.ndarray, np.ndarray] | None = None
+         ) -> tuple[float, np.ndarray, np.ndarray]:
     """(reprojection RMS px, covariance of [dtheta (cam frame), p_world_cam] from the reprojection
-    Jacobian), from one projection (``projection``: ``_project``'s at this solution, when made)."""
-    rms, J = projection if projection is not None else _project(obj, img, rvec, tvec, camera)
+    Jacobian, the projected corners), from one projection (``projection``: ``_project``'s at this
+    solution, when made)."""
+    rms, J, proj = projection if projection is not None else _project(obj, img, rvec, tvec, camera)
     J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
     JtJ = J.T @ J
     try:
         cov_rt = sigma_px**2 * spd_inverse(JtJ)
     except np.linalg.LinAlgError:  # a degenerate view: no information on some direction
-        return rms, np.eye(6) * 1e6
+        return rms, np.eye(6) * 1e6, proj
     # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam. With the left
     # Jacobian Jl of SO(3), R_cw(r + dr) = exp(Jl dr) R_cw(r), so R_world_cam gains exp(-Jl dr) on
     # the right (dtheta = -Jl dr) and p_world_cam = -R_cw^T t moves by -R_wc [t]x Jl dr - R_wc dt.
@@ -122,7 +127,7 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
     A[:3, :3] = -Jl
     A[3:, :3] = -R_wc @ skew(tvec.ravel()) @ Jl
     A[3:, 3:] = -R_wc
-    return rms, A @ cov_rt @ A.T
+    return rms, A @ cov_rt @ A.T, proj
 
 
 def _left_jacobian(r: np.ndarray) -> np.ndarray:
@@ -223,6 +228,7 @@ def estimate_camera_pose(
     t_cw = tvec.ravel()
     if np.all((R_cw @ obj.T)[2] + t_cw[2] <= 0):
         return None  # every point behind the camera: a degenerate solution
-    rms, cov = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
+    rms, cov, proj = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
-                         cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected))
+                         cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected),
+                         residuals_px=img - proj.reshape(-1, 2))

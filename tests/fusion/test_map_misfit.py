@@ -8,6 +8,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from calibration_store.schema import CameraCalibration, Tag, TagMap
 from core.geometry import Pose, exp_so3
@@ -85,6 +86,20 @@ def test_misfit_reads_the_map_error_the_fixes_leave_and_ignores_a_map_that_fits(
     for k, fix in enumerate(_fixes(TagMap(tags=true_map.tags[:2]), two, cam, 20, 5)):
         m.add(k * 10**8, fix)
     assert m.status()["fixes"] == 0 and m.sigma_m == 0.0
+
+
+def test_one_moved_tag_is_not_a_map_off_everywhere():
+    """A single tag moved since the map was made carries the whole misfit: refitted without it the
+    others fit each other, so the map is not widened (``fusion.tag_residuals`` names that tag)."""
+    cam = CameraCalibration()
+    true_map = _grid_map()
+    moved = TagMap(tags=tuple(replace(t, T_world_tag=Pose(t.T_world_tag.R, t.T_world_tag.t + [0.04, 0.0, 0.0]))
+                              if t.id == 3 else t for t in true_map.tags))
+    m = MapMisfit(moved, cam, MapMisfitOptions(min_fixes=5))
+    for k, fix in enumerate(_fixes(true_map, moved, cam, 30, 6)):
+        assert fix.reproj_rms_px > 1.5  # the joint fit does miss its corners by pixels
+        m.add(k * 10**8, fix)
+    assert m.sigma_m == 0.0 and m.median_px < 0.5 * MapMisfitOptions().min_px
 
 
 def test_the_misfit_warning_names_the_misfit_and_the_survey():
@@ -178,27 +193,29 @@ def test_the_camera_only_estimator_holds_the_misfit_floor_too():
     assert free < m.sigma_m**2 / 3 <= float(np.min(np.diag(est._P)[VP_SL])) + 1e-12
 
 
-def test_the_window_medians_are_numpy_medians_of_the_window():
-    """The watch keeps its windows sorted for the median at every fix: the numbers are np.median's
-    of the fixes in the window (odd and even counts, out-of-order times, fixes leaving the window)."""
+def test_the_window_median_and_pooled_sigma_are_those_of_the_window():
+    """The watch keeps its RMS window sorted for the median at every fix: the numbers are np.median's
+    of the fixes in the window (odd and even counts, out-of-order times, fixes leaving the window),
+    and sigma is the window's residuals over its gains, pooled."""
     cam = CameraCalibration()
     opts = MapMisfitOptions(min_fixes=1, window_s=0.5, min_px=0.1)
     m = MapMisfit(_map(), cam, opts)
     rng = np.random.default_rng(4)
-    kept: list[tuple[int, float, float]] = []
+    kept: list[tuple[int, float, float, float]] = []
     for k in range(300):
         t = k * 10**7 + int(rng.integers(-3, 3)) * 10**7  # some out of order
         rms = float(rng.choice([0.02, 0.5, 1.0, rng.uniform(0, 3)]))  # ties too, and fits below the cut
         fix = _fix(rms, at=(float(rng.uniform(-0.2, 0.2)), 0.0, float(rng.uniform(-3, -1))))
         m.add(t, fix)
-        var = 0.0
+        rss = gain = 0.0
         if rms > 0.5 * opts.min_px:
-            var = rms**2 * 4 * 3 / m._sensitivity(fix.T_world_cam, m.corners(fix.tag_ids))[0]
-        kept.append((t, rms, var))
+            rss, gain = rms**2 * 4 * 3, m._sensitivity(fix.T_world_cam, m.corners(fix.tag_ids))[0]
+        kept.append((t, rms, rss, gain))
         latest = max(x[0] for x in kept)
         kept = [x for x in kept if x[0] >= latest - 5 * 10**8]
         med = float(np.median([x[1] for x in kept]))
         assert m.median_px == med
-        assert m.sigma_m == (math.sqrt(float(np.median([x[2] for x in kept]))) if med > 0.1 else 0.0)
+        pooled = math.sqrt(sum(x[2] for x in kept) / sum(x[3] for x in kept)) if med > 0.1 else 0.0
+        assert m.sigma_m == pytest.approx(pooled, rel=1e-9, abs=0.0)
     m.add(10**10, _fix(float("nan")))  # no number: ignored, not a broken window
     assert m.status()["fixes"] == len(kept)

@@ -99,7 +99,7 @@ def test_covariance_mapping_matches_finite_differences():
             A[:3, i] = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2e-6
             A[3:, i] = (-R1.T @ (x0[3:] + dx[3:]) + R0.T @ x0[3:]) / 1e-6
         ref = A @ cov_rt @ A.T
-        _, got = _fit(obj, np.zeros((len(obj), 2)), rvec, tvec, cam, 0.5)
+        _, got, _ = _fit(obj, np.zeros((len(obj), 2)), rvec, tvec, cam, 0.5)
         assert np.abs(got - ref).max() < 1e-4 * np.abs(ref).max()
 
 
