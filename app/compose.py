@@ -45,7 +45,8 @@ def pipeline_options(cfg, *, dead_reckoning: bool = False):
         opts = replace(opts, attitude_source=_ATTITUDE[f.attitude_source])
     log.info("filter options: %s", opts.to_dict())
     t = cfg.tags
-    tracking = TrackingOptions(enabled=t.tracking, region_decimate=t.region_decimate, enhance=t.enhance)
+    tracking = TrackingOptions(enabled=t.tracking, region_decimate=t.region_decimate, enhance=t.enhance,
+                               max_regions=t.max_regions)
     return PipelineOptions(detector=detector_options(cfg), filter=opts, tracking=tracking,
                            dead_reckoning=dead_reckoning, family=t.family)
 

@@ -78,6 +78,11 @@ class TrackingOptions:
         A tag a rung missed starts on the next finer rung for this many frames.
     enhance : bool
         Search a predicted tag's region again, contrast-stretched (CLAHE), when it is missing.
+    max_regions : int
+        Search at most this many regions a frame (0: every predicted tag), the tags searched
+        longest ago first, then the largest: where more tags are in view, each is measured every
+        other frame or so, and a frame costs what a few tags do (a region is 0.5-1 ms, README
+        "Fitting the Pi 4"). Tags the last whole-frame search did not find go last.
     """
 
     enabled: bool = True
@@ -92,15 +97,17 @@ class TrackingOptions:
     decimate_ladder: tuple[tuple[float, float], ...] = ((40.0, 3.0), (32.0, 2.0))
     full_res_hold_frames: int = 30
     enhance: bool = True
+    max_regions: int = 0
 
     def __post_init__(self) -> None:
         if self.full_every < 1:
             raise ValueError(f"TrackingOptions.full_every must be >= 1, got {self.full_every}")
         if not (self.max_sigma_m > 0 and self.max_sigma_rad > 0 and self.margin_frac >= 0
                 and self.sigma_margin >= 0 and self.margin_px >= 0 and 0 < self.max_area_frac <= 1
-                and self.region_decimate >= 1 and self.full_res_hold_frames >= 0):
+                and self.region_decimate >= 1 and self.full_res_hold_frames >= 0 and self.max_regions >= 0):
             raise ValueError("TrackingOptions: max_sigma_m, max_sigma_rad > 0, margins >= 0, "
-                             "0 < max_area_frac <= 1, region_decimate >= 1, full_res_hold_frames >= 0")
+                             "0 < max_area_frac <= 1, region_decimate >= 1, full_res_hold_frames >= 0, "
+                             "max_regions >= 0")
         rungs = list(self.decimate_ladder)
         if any(not (side > 0 and d >= 1) for side, d in rungs) or any(
                 not (a[0] > b[0] and a[1] > b[1]) for a, b in zip(rungs, rungs[1:], strict=False)):
@@ -118,12 +125,13 @@ class TrackingStats:
     recovered: int = 0  # tags found by that second search
     decimated: int = 0  # regions searched first on a rung of the decimation ladder
     retried: int = 0  # searches again on a finer rung (their tag missed)
+    budgeted: int = 0  # predicted tags left for a later frame by max_regions
 
     def to_dict(self) -> dict:
         return {"frames": self.frames, "full_frames": self.full, "regions": self.regions,
                 "researched_frames": self.researched, "enhanced_regions": self.enhanced,
                 "recovered_tags": self.recovered, "decimated_regions": self.decimated,
-                "retried_regions": self.retried}
+                "retried_regions": self.retried, "budgeted_tags": self.budgeted}
 
 
 class TrackingDetector:
@@ -163,6 +171,7 @@ class TrackingDetector:
                          if tagmap.tags else np.zeros((0, 3)))
         self._since_full = 0
         self._unseen: set[int] = set()  # predicted in view, not found by the last whole-frame search
+        self._searched: dict[int, int] = {}  # tag id -> the frame count its region was last searched
         self.stats = TrackingStats()
 
     def detect(self, gray: np.ndarray, T_world_cam: Pose | None = None, sigma_position_m: float | None = None,
@@ -181,7 +190,7 @@ class TrackingDetector:
         reliable = (predicted is not None and sigma_position_m < t.max_sigma_m
                     and sigma_attitude_rad < t.max_sigma_rad)
         if reliable and predicted[0] and self._since_full + 1 < t.full_every:
-            ids, boxes, sides = predicted
+            ids, boxes, sides = self._budget(*predicted)
             found = self._search_regions(gray, ids, boxes, sides)
             # Nothing found where tags were predicted (unless the whole frame did not show them
             # either): the prediction may be off, search this frame whole rather than lose it. A
@@ -198,6 +207,24 @@ class TrackingDetector:
         # Only a reliable prediction says which tags the whole frame should have shown.
         self._unseen = set(predicted[0]) - {d.id for d in dets} if reliable else set()
         return dets
+
+    def _budget(self, ids: list[int], boxes: list, sides: list[float]) -> tuple[list, list, list]:
+        """The ``max_regions`` predicted tags to search this frame (all of them without a budget)."""
+        n = self.tracking.max_regions
+        if n:
+            for i in ids:
+                self._searched.setdefault(i, -1)
+        if not n or len(ids) <= n:
+            for i in ids:
+                self._searched[i] = self.stats.frames
+            return ids, boxes, sides
+        order = sorted(range(len(ids)), key=lambda k: (ids[k] in self._unseen, self._searched[ids[k]],
+                                                       -sides[k]))[:n]
+        order.sort()  # keep the prediction's order (by map position)
+        for k in order:
+            self._searched[ids[k]] = self.stats.frames
+        self.stats.budgeted += len(ids) - n
+        return [ids[k] for k in order], [boxes[k] for k in order], [sides[k] for k in order]
 
     def _search_regions(self, gray: np.ndarray, ids: list[int], boxes, sides: list[float]
                         ) -> dict[int, Detection]:

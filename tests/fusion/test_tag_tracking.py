@@ -144,3 +144,29 @@ def test_margin_must_clear_the_detector_border():
     with pytest.raises(ValueError, match="min_border_px"):
         TrackingDetector(DetectorOptions(min_border_px=4.0), TagMap(), CameraCalibration(),
                          TrackingOptions(margin_px=4))
+
+
+def test_a_region_budget_searches_a_few_tags_a_frame_and_each_in_turn(sim_rig):
+    rig, frames = _frames(sim_rig, 3, 3.0)
+    opts = DetectorOptions(quad_decimate=3.0)
+    everything = TrackingDetector(opts, rig.tagmap, rig.calibration.camera, TrackingOptions(full_every=10**6))
+    budget = TrackingDetector(opts, rig.tagmap, rig.calibration.camera,
+                              TrackingOptions(full_every=10**6, max_regions=2))
+    views = [{d.id for d in everything.detect(f.gray, f.T_world_cam_true, 0.001)} for f in frames[::5]]
+    k0 = 5 * next(k for k, v in enumerate(views) if len(v) >= 4)  # more tags in view than the budget
+    in_view = views[k0 // 5]
+    seen: dict[int, int] = {}
+    for k, f in enumerate(frames[k0:k0 + 4]):
+        regions = budget.stats.regions
+        found = budget.detect(f.gray, f.T_world_cam_true, 0.001)
+        assert budget.stats.regions - regions == 2 and len(found) == 2
+        for d in found:
+            seen[d.id] = k
+    # the tags searched longest ago go first: within a few frames every tag in view was measured
+    assert in_view <= set(seen), (in_view, seen)
+    assert budget.stats.budgeted > 0
+    # the same corners as without the budget, where both searched
+    f = frames[k0 + 4]
+    a = {d.id: d for d in everything.detect(f.gray, f.T_world_cam_true, 0.001)}
+    for d in budget.detect(f.gray, f.T_world_cam_true, 0.001):
+        assert np.abs(a[d.id].corners_px - d.corners_px).max() < 1e-9
