@@ -244,9 +244,17 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, noise,
                                     o.gate_probability, o.max_iterations)
         if res.accepted:
-            sig_att = math.sqrt(max(float(np.trace(res.P[TH_SL, TH_SL])) / 3.0, 0.0))
-            e.x, e.P = res.x, self._misfit.floor_fix(res.P, P_SL, res.x.T_world_imu @ self._T_imu_cam,
-                                                     obs.obj_world, sig_att)
+            P_prior = e.P
+            if self._misfit.sigma_m > 0:
+                # The attitude as known before these tags (the posterior's would count them twice),
+                # its largest sigma; the floor for the tags the update used.
+                sig_att = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_prior[TH_SL, TH_SL]))), 0.0))
+                used = res.used if res.used is not None else np.ones(obs.n // 4, bool)
+                obj = obs.obj_world.reshape(-1, 4, 3)[used].reshape(-1, 3)
+                e.x, e.P = res.x, self._misfit.floor_fix(res.P, P_SL, res.x.T_world_imu @ self._T_imu_cam,
+                                                         obj, sig_att)
+            else:
+                e.x, e.P = res.x, res.P
         return res
 
 

@@ -36,6 +36,7 @@ import numpy as np
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import skew
 from fusion.tag_geometry import tag_geometry
+from fusion.tag_pose import left_jacobian
 
 log = logging.getLogger(__name__)
 
@@ -183,6 +184,7 @@ class MapMisfit:
             return None
         T_cw = T_world_cam.inverse()
         rvec = cv2.Rodrigues(T_cw.R)[0]
+        Jl = left_jacobian(rvec.ravel())
         _, J = cv2.projectPoints(obj, rvec, T_cw.t, self._K, self._dist)
         J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
         # A tag moved by dX moves its corners as dp_cam = R_cw dX: d(uv)/dX = d(uv)/dtvec R_cw.
@@ -200,8 +202,8 @@ class MapMisfit:
                 # (the corners' residual scale: the map error at the corners, sigma * f / range)
                 w = (self.sigma_m * float(self._K[0, 0]) / max(float(np.median(
                     np.linalg.norm(obj @ T_cw.R.T + T_cw.t, axis=1))), 0.1)) ** 2 + 1e-12
-                Lam = np.zeros((6, 6))
-                Lam[:3, :3] = np.eye(3) * (w / max(attitude_sigma_rad, 1e-6) ** 2)
+                Lam = np.zeros((6, 6))  # a bound on the rotation angle, Jl dr
+                Lam[:3, :3] = (w / max(attitude_sigma_rad, 1e-6) ** 2) * (Jl.T @ Jl)
                 B_t = np.linalg.solve(JtJ + Lam, J.T @ G)
         except np.linalg.LinAlgError:
             return None
@@ -209,10 +211,12 @@ class MapMisfit:
         gain = float(np.sum(left**2))
         if not gain > 0:
             return None
-        # p_world_cam = -R_cw^T t moves by -R_wc ([t]x Jl dr + dt); Jl ~ I for these small moves
+        # p_world_cam = -R_cw^T t moves by -R_wc ([t]x Jl dr + dt), Jl the left Jacobian at rvec
+        # (``fusion.tag_pose._fit``): rvec is the camera's whole rotation, not a small one
         R_wc = T_cw.R.T
-        dp = -R_wc @ (B[3:] + skew(T_cw.t) @ B[:3])
-        dp_t = -R_wc @ (B_t[3:] + skew(T_cw.t) @ B_t[:3])
+        tx_Jl = skew(T_cw.t) @ Jl
+        dp = -R_wc @ (B[3:] + tx_Jl @ B[:3])
+        dp_t = -R_wc @ (B_t[3:] + tx_Jl @ B_t[:3])
         return gain, dp @ dp.T, dp_t @ dp_t.T, (J, G)
 
     def widen(self, obs):

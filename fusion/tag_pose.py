@@ -122,7 +122,7 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
     # the right (dtheta = -Jl dr) and p_world_cam = -R_cw^T t moves by -R_wc [t]x Jl dr - R_wc dt.
     r = rvec.ravel()
     R_wc = cv2.Rodrigues(r)[0].T
-    Jl = _left_jacobian(r)
+    Jl = left_jacobian(r)
     A = np.zeros((6, 6))
     A[:3, :3] = -Jl
     A[3:, :3] = -R_wc @ skew(tvec.ravel()) @ Jl
@@ -130,7 +130,7 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
     return rms, A @ cov_rt @ A.T, proj
 
 
-def _left_jacobian(r: np.ndarray) -> np.ndarray:
+def left_jacobian(r: np.ndarray) -> np.ndarray:
     """Left Jacobian of SO(3) at rotation vector ``r``: ``Exp(r + dr) ~ Exp(Jl dr) Exp(r)``."""
     theta = float(np.linalg.norm(r))
     K = skew(r)

@@ -82,7 +82,8 @@ class TrackingOptions:
         Search at most this many regions a frame (0: every predicted tag), the tags searched
         longest ago first, then the largest: where more tags are in view, each is measured every
         other frame or so, and a frame costs what a few tags do (a region is 0.5-1 ms, README
-        "Fitting the Pi 4"). Tags the last whole-frame search did not find go last.
+        "Fitting the Pi 4"). Tags the last whole-frame search did not find wait ``full_every``
+        frames longer (demoted, never starved: the regions find tags a whole frame misses).
     """
 
     enabled: bool = True
@@ -204,6 +205,9 @@ class TrackingDetector:
         self.stats.full += 1
         self._since_full = 0
         dets = self.detector.detect(gray)
+        if t.max_regions:
+            for d in dets:  # measured now: the budget's next regions go to the others first
+                self._searched[d.id] = self.stats.frames
         # Only a reliable prediction says which tags the whole frame should have shown.
         self._unseen = set(predicted[0]) - {d.id for d in dets} if reliable else set()
         return dets
@@ -218,8 +222,15 @@ class TrackingDetector:
             for i in ids:
                 self._searched[i] = self.stats.frames
             return ids, boxes, sides
-        order = sorted(range(len(ids)), key=lambda k: (ids[k] in self._unseen, self._searched[ids[k]],
-                                                       -sides[k]))[:n]
+        # A tag the last whole frame did not show waits as if searched full_every frames later: it
+        # may be one only the full-resolution regions find (far, faint), so it is demoted, never
+        # starved.
+        late = self.tracking.full_every
+
+        def key(k: int) -> tuple[int, float]:
+            return self._searched[ids[k]] + (late if ids[k] in self._unseen else 0), -sides[k]
+
+        order = sorted(range(len(ids)), key=key)[:n]
         order.sort()  # keep the prediction's order (by map position)
         for k in order:
             self._searched[ids[k]] = self.stats.frames

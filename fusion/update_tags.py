@@ -203,6 +203,7 @@ class TagUpdate:
     iterations : int
     tag_nis : numpy.ndarray (T,)  per-tag NIS (8 dof) before the per-tag gate, of every tag in front
                               of the camera (``fusion.consistency``)
+    used : numpy.ndarray (T,) bool or None  which of the observed tags the accepted update used
     """
 
     accepted: bool
@@ -218,6 +219,7 @@ class TagUpdate:
     y: np.ndarray | None = None
     iterations: int = 0
     tag_nis: np.ndarray | None = None
+    used: np.ndarray | None = None
 
 
 def tag_corner_update(
@@ -302,7 +304,7 @@ def tag_corner_update(
     x_post = inject(x, dx)
     P_post = reset_covariance(P_post, dx[TH_SL])
     return TagUpdate(True, "ok", x_post, P_post, n_tags, n_corners, n_rej, rms, res.mahalanobis,
-                     float(np.sqrt(gate)), r0, it, nis_b)
+                     float(np.sqrt(gate)), r0, it, nis_b, used=keep)
 
 
 def _norm(v: np.ndarray) -> float:

@@ -93,13 +93,47 @@ def test_one_moved_tag_is_not_a_map_off_everywhere():
     others fit each other, so the map is not widened (``fusion.tag_residuals`` names that tag)."""
     cam = CameraCalibration()
     true_map = _grid_map()
-    moved = TagMap(tags=tuple(replace(t, T_world_tag=Pose(t.T_world_tag.R, t.T_world_tag.t + [0.04, 0.0, 0.0]))
+    shift = np.array([0.04, 0.0, 0.0])
+    moved = TagMap(tags=tuple(replace(t, T_world_tag=Pose(t.T_world_tag.R, t.T_world_tag.t + shift))
                               if t.id == 3 else t for t in true_map.tags))
     m = MapMisfit(moved, cam, MapMisfitOptions(min_fixes=5))
     for k, fix in enumerate(_fixes(true_map, moved, cam, 30, 6)):
         assert fix.reproj_rms_px > 1.5  # the joint fit does miss its corners by pixels
         m.add(k * 10**8, fix)
     assert m.sigma_m == 0.0 and m.median_px < 0.5 * MapMisfitOptions().min_px
+
+
+@pytest.mark.parametrize("turn", [0.05, 3.1])
+def test_the_fix_covariance_a_map_error_causes_matches_refitted_fixes_however_the_world_is_turned(turn):
+    """``_sensitivity``'s camera-position covariance against the scatter of fixes solved again on
+    maps drawn with that error, in a world turned by ``turn`` rad (the camera's rotation vector is
+    then large: the floor must not depend on which way the world's axes point)."""
+    import cv2
+
+    cam = CameraCalibration()
+    Q = exp_so3(turn * np.array([0.6, -0.48, 0.64]))
+    base = _grid_map()
+    true_map = TagMap(tags=tuple(replace(t, T_world_tag=Pose(Q @ t.T_world_tag.R, Q @ t.T_world_tag.t))
+                                 for t in base.tags))
+    T_world_cam = Pose(Q @ exp_so3(np.array([0.05, -0.04, 0.02])), Q @ np.array([0.35, 0.1, -1.5]))
+    T_cw = T_world_cam.inverse()
+    rvec = cv2.Rodrigues(T_cw.R)[0]
+    m = MapMisfit(true_map, cam)
+    obj = m.corners([t.id for t in true_map.tags])
+    img = cv2.projectPoints(obj, rvec, T_cw.t, cam.K, cam.dist)[0].reshape(-1, 2)
+    sigma = 0.005
+    rng = np.random.default_rng(11)
+    got = []
+    for _ in range(300):
+        shifted = np.concatenate([c + rng.normal(0.0, sigma, 3) for c in obj.reshape(-1, 4, 3)])
+        _, r, t = cv2.solvePnP(shifted, img, cam.K, cam.dist, rvec.copy(), T_cw.t.copy(),
+                               useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        got.append(-cv2.Rodrigues(r)[0].T @ t.ravel())
+    scatter = np.cov(np.array(got).T)
+    predicted = sigma**2 * m._sensitivity(T_world_cam, obj)[1]
+    # the largest axes agree within 25 % (300 draws: the sample variance's own spread is ~8 %)
+    w_s, w_p = np.linalg.eigvalsh(scatter), np.linalg.eigvalsh(predicted)
+    assert np.allclose(w_p[1:], w_s[1:], rtol=0.25), (w_p, w_s)
 
 
 def test_the_misfit_warning_names_the_misfit_and_the_survey():

@@ -170,3 +170,22 @@ def test_a_region_budget_searches_a_few_tags_a_frame_and_each_in_turn(sim_rig):
     a = {d.id: d for d in everything.detect(f.gray, f.T_world_cam_true, 0.001)}
     for d in budget.detect(f.gray, f.T_world_cam_true, 0.001):
         assert np.abs(a[d.id].corners_px - d.corners_px).max() < 1e-9
+
+
+def test_a_tag_the_whole_frame_missed_is_demoted_by_the_budget_not_starved(sim_rig):
+    rig, frames = _frames(sim_rig, 3, 3.0)
+    opts = DetectorOptions(quad_decimate=3.0)
+    everything = TrackingDetector(opts, rig.tagmap, rig.calibration.camera, TrackingOptions(full_every=10**6))
+    views = [{d.id for d in everything.detect(f.gray, f.T_world_cam_true, 0.001)} for f in frames[::5]]
+    k0 = 5 * next(k for k, v in enumerate(views) if len(v) >= 4)
+    budget = TrackingDetector(opts, rig.tagmap, rig.calibration.camera,
+                              TrackingOptions(full_every=4, max_regions=2))
+    missed = min(views[k0 // 5])
+    budget._unseen = {missed}  # as if the last whole-frame search had not shown it  # noqa: SLF001
+    searched = []
+    for f in frames[k0:k0 + 12]:
+        budget.stats.frames += 1  # what detect() counts
+        ids = budget._budget(*budget._predict(f.gray.shape, f.T_world_cam_true, 0.001, 0.0))[0]  # noqa: SLF001
+        searched.append(missed in ids)
+    # the others first, then it: within full_every frames and a round of the others
+    assert any(searched[:8]) and not searched[0]
