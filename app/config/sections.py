@@ -133,8 +133,9 @@ class TagsConfig:
                                 lo=0.0, hi=100.0)
     enhance: bool = setting(True, "search a predicted tag's region again, contrast-stretched, "
                             "when it is missing")
-    max_regions: int = setting(4, "search at most this many predicted tags a frame, those searched "
-                               "longest ago first (0: all; each region costs what a tag does)",
+    max_regions: int = setting(0, "search at most this many predicted tags a frame, those searched "
+                               "longest ago first (0: all; each region costs what a tag does: 4 "
+                               "cuts a many-tag frame's detection by a quarter or more on a Pi)",
                                lo=0, hi=64)
 
 
