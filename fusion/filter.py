@@ -246,9 +246,11 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         if res.accepted:
             P_prior = e.P
             if self._misfit.sigma_m > 0:
-                # The attitude as known before these tags (the posterior's would count them twice),
-                # its largest sigma; the floor for the tags the update used.
-                sig_att = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_prior[TH_SL, TH_SL]))), 0.0))
+                # The tilt as known before these tags (the posterior's would count them twice), in
+                # world axes, the larger of roll's and pitch's; the floor for the tags the update used.
+                R_wi = e.x.R_world_imu
+                P_w = R_wi @ P_prior[TH_SL, TH_SL] @ R_wi.T
+                sig_att = math.sqrt(max(float(P_w[0, 0]), float(P_w[1, 1]), 0.0))
                 used = res.used if res.used is not None else np.ones(obs.n // 4, bool)
                 obj = obs.obj_world.reshape(-1, 4, 3)[used].reshape(-1, 3)
                 e.x, e.P = res.x, self._misfit.floor_fix(res.P, P_SL, res.x.T_world_imu @ self._T_imu_cam,

@@ -18,9 +18,9 @@ every axis, is ``sigma^2 |(I - H) G|^2`` (``G``: the corners' Jacobian in the ta
 The filter adds that sigma to those tags' measurement noise (``fusion.update_tags``'s map sigma)
 and holds its position covariance at no less than what the same map error does to a fix of the
 tags it used (``floor_fix``): the same tags' map errors do not average out over frames. The error
-a fix takes from the map is mostly its attitude's, times the range; the EKF knows its attitude
-beside the tags (gravity, the gyroscope), so its floor is that of a fix with the filter's attitude
-sigma as a prior, while the camera-only estimator takes the whole fix's.
+a fix takes from the map is mostly its attitude's, times the range; the EKF knows its tilt beside
+the tags (gravity), so its floor is that of a fix with the filter's tilt sigma as a prior (its
+heading comes from the same tags: no credit), while the camera-only estimator takes the whole fix's.
 """
 
 from __future__ import annotations
@@ -169,14 +169,14 @@ class MapMisfit:
         got = [self._corners[i] for i in tag_ids if i in self._corners]
         return np.concatenate(got) if got else np.zeros((0, 3))
 
-    def _sensitivity(self, T_world_cam, obj: np.ndarray, attitude_sigma_rad: float | None = None
+    def _sensitivity(self, T_world_cam, obj: np.ndarray, tilt_sigma_rad: float | None = None
                      ) -> tuple | None:
         """How tag-position errors show in a fix of the tags whose corners are ``obj`` (4 n, 3)
         from ``T_world_cam``, per tag
         off by 1 m of isotropic error, linearised there: (the residual sum of squares, px^2, they
         leave after the pose fit; the covariance (3, 3) of the fix's camera position they cause,
-        with the attitude known to ``attitude_sigma_rad`` beside the tags (None: not); the
-        Jacobians (J, G)). A least-squares pose
+        with the tilt (roll and pitch about the world's x and y axes) known to ``tilt_sigma_rad``
+        beside the tags (None: not); the Jacobians (J, G)). A least-squares pose
         absorbs the part of the map error a camera move explains, leaving ``(I - H) G`` of it,
         with ``G`` the corners' Jacobian in the tags' positions and ``H`` the fit's hat matrix."""
         n = len(obj) // 4
@@ -195,15 +195,18 @@ class MapMisfit:
         JtJ = J.T @ J
         try:
             B = np.linalg.solve(JtJ, J.T @ G)  # (6, 3n): the fix's move per tag move
-            if attitude_sigma_rad is None:
+            if tilt_sigma_rad is None:
                 B_t = B
             else:
-                # the attitude known to attitude_sigma_rad beside the tags, in the fit's px^2 units
-                # (the corners' residual scale: the map error at the corners, sigma * f / range)
+                # Gravity holds the tilt beside the tags; the heading has only the tags (the same
+                # map), so it gets no such credit. The prior in the fit's px^2 units (the corners'
+                # map error, sigma * f / range, squared), on the rotation of the camera frame that
+                # the left Jacobian maps dr to: the world's x and y axes seen from the camera.
                 w = (self.sigma_m * float(self._K[0, 0]) / max(float(np.median(
                     np.linalg.norm(obj @ T_cw.R.T + T_cw.t, axis=1))), 0.1)) ** 2 + 1e-12
-                Lam = np.zeros((6, 6))  # a bound on the rotation angle, Jl dr
-                Lam[:3, :3] = (w / max(attitude_sigma_rad, 1e-6) ** 2) * (Jl.T @ Jl)
+                tilt = T_cw.R[:, :2]
+                Lam = np.zeros((6, 6))
+                Lam[:3, :3] = (w / max(tilt_sigma_rad, 1e-6) ** 2) * (Jl.T @ (tilt @ tilt.T) @ Jl)
                 B_t = np.linalg.solve(JtJ + Lam, J.T @ G)
         except np.linalg.LinAlgError:
             return None
@@ -236,15 +239,15 @@ class MapMisfit:
         return _floor_diag(P, sl, np.full(3, self.sigma_m**2 / n_tags))
 
     def floor_fix(self, P: np.ndarray, sl: slice, T_world_cam, obj: np.ndarray,
-                  attitude_sigma_rad: float | None = None) -> np.ndarray:
+                  tilt_sigma_rad: float | None = None) -> np.ndarray:
         """``P`` with the variances of ``sl`` (the position) at least what the map error causes in
         a fix of the tags whose world corners are ``obj`` (4 n, 3) from ``T_world_cam``
-        (``_sensitivity``: the fix's geometry, lever arms and all; ``attitude_sigma_rad``: the
-        attitude known that well beside the tags), or sigma^2 for a single tag (which moves with
+        (``_sensitivity``: the fix's geometry, lever arms and all; ``tilt_sigma_rad``: the roll
+        and pitch known that well beside the tags), or sigma^2 for a single tag (which moves with
         its tag)."""
         if self.sigma_m <= 0 or len(obj) < 4:
             return P
-        sens = self._sensitivity(T_world_cam, obj, attitude_sigma_rad) if len(obj) >= 8 else None
+        sens = self._sensitivity(T_world_cam, obj, tilt_sigma_rad) if len(obj) >= 8 else None
         if sens is None:
             return self.floor(P, sl, 1)
         return _floor_diag(P, sl, self.sigma_m**2 * np.diag(sens[2]))
@@ -256,7 +259,9 @@ class MapMisfit:
 
 
 def _floor_diag(P: np.ndarray, sl: slice, lo: np.ndarray) -> np.ndarray:
-    """``P`` with the variances of ``sl`` at least ``lo``."""
+    """``P`` with the variances of ``sl`` at least ``lo`` (a floor on the world axes: tried as a
+    floor in every direction, the least raise holding the whole matrix, it left the survey runs
+    more overconfident, NEES 3.2 -> 4.9 and 6.0 -> 8.9)."""
     idx = np.arange(sl.start, sl.stop)
     d = P[idx, idx]
     if np.all(d >= lo):
