@@ -244,19 +244,17 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             res = tag_corner_update(e.x, e.P, obs, self.camera, self._T_imu_cam, noise,
                                     o.gate_probability, o.max_iterations)
         if res.accepted:
-            P_prior = e.P
+            P = res.P
             if self._misfit.sigma_m > 0:
                 # The tilt as known before these tags (the posterior's would count them twice), in
                 # world axes, the larger of roll's and pitch's; the floor for the tags the update used.
                 R_wi = e.x.R_world_imu
-                P_w = R_wi @ P_prior[TH_SL, TH_SL] @ R_wi.T
-                sig_att = math.sqrt(max(float(P_w[0, 0]), float(P_w[1, 1]), 0.0))
+                P_w = R_wi @ e.P[TH_SL, TH_SL] @ R_wi.T
+                sig_tilt = math.sqrt(max(float(P_w[0, 0]), float(P_w[1, 1]), 0.0))
                 used = res.used if res.used is not None else np.ones(obs.n // 4, bool)
                 obj = obs.obj_world.reshape(-1, 4, 3)[used].reshape(-1, 3)
-                e.x, e.P = res.x, self._misfit.floor_fix(res.P, P_SL, res.x.T_world_imu @ self._T_imu_cam,
-                                                         obj, sig_att)
-            else:
-                e.x, e.P = res.x, res.P
+                P = self._misfit.floor_fix(P, P_SL, res.x.T_world_imu @ self._T_imu_cam, obj, sig_tilt)
+            e.x, e.P = res.x, P
         return res
 
 

@@ -232,12 +232,6 @@ class MapMisfit:
         ms[bare, :3] = self.sigma_m
         return replace(obs, map_sigma=ms)
 
-    def floor(self, P: np.ndarray, sl: slice, n_tags: int) -> np.ndarray:
-        """``P`` with the variances of ``sl`` (the position) at least sigma^2 / ``n_tags``."""
-        if self.sigma_m <= 0 or n_tags < 1:
-            return P
-        return _floor_diag(P, sl, np.full(3, self.sigma_m**2 / n_tags))
-
     def floor_fix(self, P: np.ndarray, sl: slice, T_world_cam, obj: np.ndarray,
                   tilt_sigma_rad: float | None = None) -> np.ndarray:
         """``P`` with the variances of ``sl`` (the position) at least what the map error causes in
@@ -249,7 +243,7 @@ class MapMisfit:
             return P
         sens = self._sensitivity(T_world_cam, obj, tilt_sigma_rad) if len(obj) >= 8 else None
         if sens is None:
-            return self.floor(P, sl, 1)
+            return _floor_diag(P, sl, np.full(3, self.sigma_m**2))
         return _floor_diag(P, sl, self.sigma_m**2 * np.diag(sens[2]))
 
     def status(self) -> dict:

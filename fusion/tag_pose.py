@@ -92,14 +92,19 @@ def _correspondences(
 
 
 def _project(obj, img, rvec, tvec, camera: CameraCalibration) -> tuple[float, np.ndarray, np.ndarray]:
-    """(reprojection RMS px, d(uv) / d(rvec, tvec, ...) of the projection, the projected corners),
-    from one projection: the outlier check and the covariance share it when no tag is dropped."""
+    """(reprojection RMS px, d(uv) / d(rvec, tvec, ...) of the projection, the residuals detected
+    minus projected (N, 2)), from one projection: the outlier check and the covariance share it
+    when no tag is dropped."""
     proj, J = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
-    return _rms_of(proj, img), J, proj
+    d = img - proj.reshape(-1, 2)
+    return _rms_of_residuals(d), J, d
 
 
 def _rms_of(proj: np.ndarray, img: np.ndarray) -> float:
-    d = proj.reshape(-1, 2) - img
+    return _rms_of_residuals(proj.reshape(-1, 2) - img)
+
+
+def _rms_of_residuals(d: np.ndarray) -> float:
     # np.mean's number (the sum over the count) without its overhead: this runs at every frame
     return float(np.sqrt((d * d).sum(axis=1).sum() / d.shape[0]))
 
@@ -108,15 +113,15 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
          projection: tuple[float, np.ndarray, np.ndarray] | None = None
          ) -> tuple[float, np.ndarray, np.ndarray]:
     """(reprojection RMS px, covariance of [dtheta (cam frame), p_world_cam] from the reprojection
-    Jacobian, the projected corners), from one projection (``projection``: ``_project``'s at this
+    Jacobian, the residuals), from one projection (``projection``: ``_project``'s at this
     solution, when made)."""
-    rms, J, proj = projection if projection is not None else _project(obj, img, rvec, tvec, camera)
+    rms, J, res = projection if projection is not None else _project(obj, img, rvec, tvec, camera)
     J = J[:, :6]  # d(uv) / d(rvec, tvec) of T_cam_world
     JtJ = J.T @ J
     try:
         cov_rt = sigma_px**2 * spd_inverse(JtJ)
     except np.linalg.LinAlgError:  # a degenerate view: no information on some direction
-        return rms, np.eye(6) * 1e6, proj
+        return rms, np.eye(6) * 1e6, res
     # Map (rvec, tvec) of T_cam_world to (dtheta_cam, p_world_cam) of T_world_cam. With the left
     # Jacobian Jl of SO(3), R_cw(r + dr) = exp(Jl dr) R_cw(r), so R_world_cam gains exp(-Jl dr) on
     # the right (dtheta = -Jl dr) and p_world_cam = -R_cw^T t moves by -R_wc [t]x Jl dr - R_wc dt.
@@ -127,7 +132,7 @@ def _fit(obj, img, rvec, tvec, camera: CameraCalibration, sigma_px: float,
     A[:3, :3] = -Jl
     A[3:, :3] = -R_wc @ skew(tvec.ravel()) @ Jl
     A[3:, 3:] = -R_wc
-    return rms, A @ cov_rt @ A.T, proj
+    return rms, A @ cov_rt @ A.T, res
 
 
 def left_jacobian(r: np.ndarray) -> np.ndarray:
@@ -228,7 +233,7 @@ def estimate_camera_pose(
     t_cw = tvec.ravel()
     if np.all((R_cw @ obj.T)[2] + t_cw[2] <= 0):
         return None  # every point behind the camera: a degenerate solution
-    rms, cov, proj = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
+    rms, cov, residuals = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
                          cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected),
-                         residuals_px=img - proj.reshape(-1, 2))
+                         residuals_px=residuals)

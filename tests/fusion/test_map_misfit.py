@@ -159,11 +159,13 @@ def test_widen_fills_only_tags_without_their_own_sigma_and_floor_only_raises():
     assert not np.any(obs.map_sigma[:, 3:])
     P = np.eye(24) * 1e-6
     P[P_SL.start, P_SL.start] = 1.0
-    Q = m.floor(P, P_SL, 4)
-    assert Q[P_SL.start, P_SL.start] == 1.0  # already above sigma^2 / n: untouched
-    assert np.allclose(np.diag(Q)[P_SL][1:], 0.02**2 / 4) and np.allclose(np.diag(Q)[9:], 1e-6)
+    one_tag = tm.tags[0].corners_world()  # a single tag moves the fix with it: sigma^2
+    Q = m.floor_fix(P, P_SL, Pose(np.eye(3), np.array([0.2, 0.0, -2.0])), one_tag)
+    assert Q[P_SL.start, P_SL.start] == 1.0  # already above sigma^2: untouched
+    assert np.allclose(np.diag(Q)[P_SL][1:], 0.02**2) and np.allclose(np.diag(Q)[9:], 1e-6)
     m.sigma_m = 0.0
-    assert m.floor(P, P_SL, 4) is P and m.widen(obs) is obs
+    assert m.floor_fix(P, P_SL, Pose(np.eye(3), np.array([0.2, 0.0, -2.0])), one_tag) is P
+    assert m.widen(obs) is obs
 
 
 def _off_map(tm: TagMap, seed: int) -> TagMap:
