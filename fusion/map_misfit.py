@@ -28,10 +28,13 @@ from __future__ import annotations
 import bisect
 import logging
 import math
+from collections import Counter
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy.stats import chi2
 
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import skew
@@ -57,16 +60,23 @@ class MapMisfitOptions:
         fixes of 3+ tags measured on the simulated scenarios (every 10th frame): tank 0.03 px,
         ``tank_murky`` 0.07, ``turbid`` and ``turbid_wall`` 0.43 (90 % below 0.6); the ``survey``
         map 3.9 px (10 % below 1.8).
+    confidence : float
+        The map sigma taken is this upper confidence bound of the estimate: a window sees a few
+        tags, each fixed in its error, so the estimate has ``3 x tags - 6`` degrees of freedom
+        however many frames show them (at 5 tags, 9: the bound at 0.9 is 1.47 x the estimate).
     """
 
     window_s: float = 10.0
     min_tags: int = 3
     min_fixes: int = 15
     min_px: float = 1.5
+    confidence: float = 0.9
 
     def __post_init__(self) -> None:
-        if not (self.window_s > 0 and self.min_tags >= 2 and self.min_fixes >= 1 and self.min_px > 0):
-            raise ValueError("MapMisfitOptions: window_s > 0, min_tags >= 2, min_fixes >= 1, min_px > 0")
+        if not (self.window_s > 0 and self.min_tags >= 2 and self.min_fixes >= 1 and self.min_px > 0
+                and 0.5 <= self.confidence < 1):
+            raise ValueError("MapMisfitOptions: window_s > 0, min_tags >= 2, min_fixes >= 1, min_px > 0, "
+                             "0.5 <= confidence < 1")
 
 
 class MapMisfit:
@@ -81,6 +91,8 @@ class MapMisfit:
         self._rms: list[float] = []
         self._rss: list[float] = []  # each fix's residual sum of squares, px^2 (0: a fix that fits)
         self._gain: list[float] = []  # ... and what a 1 m map error would leave, px^2 / m^2
+        self._ids: list[tuple[int, ...]] = []  # ... and the tags it judged the map by
+        self._seen: Counter[int] = Counter()  # those tags over the window (fixes with a gain)
         # The RMS values kept sorted: a median at every fix is then an index, not a sort (np.median
         # of the window's few hundred values at every frame cost more than the rest of the watch).
         self._rms_sorted: list[float] = []
@@ -105,30 +117,39 @@ class MapMisfit:
             if sens is None:
                 return
             gain = sens[0]
+            ids = tuple(i for i in tag_pose.tag_ids if i in self._corners)
             loo = self._without_worst(tag_pose, sens[3], gain)
             if loo is not None:
-                rss, gain = loo
+                rss, gain, worst = loo
                 rms = math.sqrt(rss / (4 * (n_mapped - 1)))
+                ids = ids[:worst] + ids[worst + 1:]
         else:
-            rss = 0.0
+            rss, ids = 0.0, ()
         k = bisect.bisect_right(self._t, t_ns)
         self._t.insert(k, int(t_ns))
         self._rms.insert(k, rms)
         self._rss.insert(k, rss)
         self._gain.insert(k, gain)
+        self._ids.insert(k, ids)
+        self._seen.update(ids)
         bisect.insort(self._rms_sorted, rms)
         cut = bisect.bisect_left(self._t, self._t[-1] - int(o.window_s * 1e9))
         if cut:
             for v in self._rms[:cut]:
                 del self._rms_sorted[bisect.bisect_left(self._rms_sorted, v)]
-            del self._t[:cut], self._rms[:cut], self._rss[:cut], self._gain[:cut]
+            for gone in self._ids[:cut]:
+                self._seen.subtract(gone)
+            self._seen = +self._seen  # drop the zero counts
+            del self._t[:cut], self._rms[:cut], self._rss[:cut], self._gain[:cut], self._ids[:cut]
         if len(self._t) < o.min_fixes:
             return
         m = _median(self._rms_sorted)
         self.median_px = m
         # pooled over the window's fixes (sum of residuals over sum of gains): the same few tags
         # seen for seconds may happen to fit each other, and a median would take their word
-        sigma = math.sqrt(sum(self._rss) / sum(self._gain)) if m > o.min_px and sum(self._gain) > 0 else 0.0
+        sigma = 0.0
+        if m > o.min_px and sum(self._gain) > 0:
+            sigma = math.sqrt(sum(self._rss) / sum(self._gain) * _upper_factor(len(self._seen), o.confidence))
         if (sigma > 0) != (self.sigma_m > 0):
             if sigma > 0:
                 log.warning("the tag map does not fit itself: multi-tag poses miss their corners by "
@@ -138,10 +159,11 @@ class MapMisfit:
                 log.info("the tag map fits again (%.1f px)", m)
         self.sigma_m = sigma
 
-    def _without_worst(self, tag_pose, JG: tuple, gain: float) -> tuple[float, float] | None:
-        """(residual sum of squares, gain) of the fix refitted without its worst tag, when that
-        tag alone carries the misfit: the others then fit each other (their map error per unit
-        gain under a quarter of the whole fix's). One Gauss-Newton step from the joint solution."""
+    def _without_worst(self, tag_pose, JG: tuple, gain: float) -> tuple[float, float, int] | None:
+        """(residual sum of squares, gain, the tag's index) of the fix refitted without its worst
+        tag, when that tag alone carries the misfit: the others then fit each other (their map
+        error per unit gain under a quarter of the whole fix's). One Gauss-Newton step from the
+        joint solution."""
         r = tag_pose.residuals_px
         J, G = JG
         n = len(tag_pose.tag_ids)
@@ -162,7 +184,7 @@ class MapMisfit:
         rss = float(ro @ ro)
         if not g > 0 or rss / g > 0.25 * float(per_tag.sum()) / gain:
             return None
-        return rss, g
+        return rss, g, w
 
     def corners(self, tag_ids) -> np.ndarray:
         """The world corners (4 n, 3) of the mapped ones of ``tag_ids``."""
@@ -263,6 +285,14 @@ def _floor_diag(P: np.ndarray, sl: slice, lo: np.ndarray) -> np.ndarray:
     P = P.copy()
     P[idx, idx] = np.maximum(d, lo)
     return P
+
+
+@lru_cache(maxsize=256)
+def _upper_factor(n_tags: int, confidence: float) -> float:
+    """sigma^2's factor to its upper ``confidence`` bound from ``n_tags`` distinct tags: the pooled
+    estimate has ``3 n - 6`` degrees of freedom (each tag's three offsets, less the pose's six)."""
+    dof = max(3 * n_tags - 6, 1)
+    return dof / float(chi2.ppf(1.0 - confidence, dof))
 
 
 def _median(s: list[float]) -> float:

@@ -13,7 +13,7 @@ import pytest
 from calibration_store.schema import CameraCalibration, Tag, TagMap
 from core.geometry import Pose, exp_so3
 from fusion.filter import FilterOptions, PoseFilter
-from fusion.map_misfit import MapMisfit, MapMisfitOptions, map_misfit_warning
+from fusion.map_misfit import MapMisfit, MapMisfitOptions, _upper_factor, map_misfit_warning
 from fusion.state import P_SL
 from fusion.tag_pose import TagPoseResult, estimate_camera_pose
 from fusion.update_tags import corner_observations
@@ -79,7 +79,10 @@ def test_misfit_reads_the_map_error_the_fixes_leave_and_ignores_a_map_that_fits(
             m.add(k * 10**8, fix)
         # the residual a fit leaves, over its gain, reads the tags' own error (not the misfit alone,
         # which the pose absorbs part of): within 40 % of the draw's
-        assert 0.6 * actual < m.sigma_m < 1.4 * actual, (sigma, actual, m.sigma_m)
+        # the sigma taken is the estimate's upper 90 % bound from the 6 tags' 12 degrees of freedom
+        estimate = m.sigma_m / math.sqrt(_upper_factor(6, 0.9))
+        assert 0.6 * actual < estimate < 1.4 * actual, (sigma, actual, estimate)
+        assert m.sigma_m > actual, (sigma, actual, m.sigma_m)
     # two-tag fixes say little and are left out
     m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_px=0.5))
     two = TagMap(tags=wrong.tags[:2])
@@ -251,7 +254,9 @@ def test_the_window_median_and_pooled_sigma_are_those_of_the_window():
         kept = [x for x in kept if x[0] >= latest - 5 * 10**8]
         med = float(np.median([x[1] for x in kept]))
         assert m.median_px == med
-        pooled = math.sqrt(sum(x[2] for x in kept) / sum(x[3] for x in kept)) if med > 0.1 else 0.0
+        pooled = 0.0
+        if med > 0.1 and any(x[3] for x in kept):  # the window's fixes judge tags 1, 2, 3
+            pooled = math.sqrt(sum(x[2] for x in kept) / sum(x[3] for x in kept) * _upper_factor(3, 0.9))
         assert m.sigma_m == pytest.approx(pooled, rel=1e-9, abs=0.0)
     m.add(10**10, _fix(float("nan")))  # no number: ignored, not a broken window
     assert m.status()["fixes"] == len(kept)
