@@ -78,7 +78,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         self._consecutive_fail = 0
         self._first_fail_t: int | None = None
         self._monitor = ConsistencyMonitor(o.consistency)
-        self._misfit = MapMisfit(tagmap, camera, o.map_misfit)
+        self._misfit = MapMisfit(tagmap, camera, o.map_misfit, o.pixel_sigma_px)
         self._needs_reinit: str | None = None
         self._reinit_count = 0
         self._reinit_reason: str | None = None
@@ -165,7 +165,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         """
         self._counts["frames"] += 1
         t = int(t_ns) + self._offset_ns
-        self._misfit.add(t, tag_pose)
+        self._misfit.add(t, tag_pose, self._monitor.scale)
         obs = self._misfit.widen(corner_observations(detections, self.tagmap))
         latency = (self._hist[-1].t_ns - t) * 1e-9 if self._hist else float("nan")
         if not self._initialized:
@@ -248,9 +248,14 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             if self._misfit.sigma_m > 0:
                 # The tilt as known before these tags (the posterior's would count them twice), in
                 # world axes, the larger of roll's and pitch's; the floor for the tags the update used.
+                # No better than the accelerometer's bias before any tag (its prior) allows: gravity
+                # cannot tell a tilt from a horizontal bias, and what the filter knows beyond that it
+                # learnt from earlier frames of the same map (credited, a map drawn afresh, tags
+                # 1.5 cm off, read NEES 6.0 with 10 % of frames beyond 3 sigma; with this, 3.5, 0 %).
                 R_wi = e.x.R_world_imu
                 P_w = R_wi @ e.P[TH_SL, TH_SL] @ R_wi.T
-                sig_tilt = math.sqrt(max(float(P_w[0, 0]), float(P_w[1, 1]), 0.0))
+                sig_tilt = math.sqrt(max(float(P_w[0, 0]), float(P_w[1, 1]),
+                                         (o.noise.accel_bias_prior / o.noise.gravity) ** 2))
                 used = res.used if res.used is not None else np.ones(obs.n // 4, bool)
                 obj = obs.obj_world.reshape(-1, 4, 3)[used].reshape(-1, 3)
                 P = self._misfit.floor_fix(P, P_SL, res.x.T_world_imu @ self._T_imu_cam, obj, sig_tilt)

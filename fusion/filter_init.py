@@ -58,6 +58,11 @@ class InitialisationMixin:
         ka = old.accel_gain if sane else None
         x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka)
         P = self._initial_covariance(x, tag_pose, widen)
+        # a fix whose tags miss each other carries the map error it implies (``fix_map_cov``): the
+        # window may have no verdict yet, and a clustered fix 13 cm off leaves only about 1 px
+        C_map = self._misfit.fix_map_cov(tag_pose, self._monitor.scale)
+        if C_map is not None:
+            P[P_SL, P_SL] += C_map
         if o.init_gravity_align:
             x, P = self._gravity_align(x, P, k)
         # Drop everything up to the new entry: its states (if any) belong to the old estimate.

@@ -8,8 +8,12 @@ pixels (about 7 px on the simulated ``survey`` map, tags off by up to 5 cm and 3
 RMSE with a position NEES of 650.
 
 ``MapMisfit`` keeps the fixes of at least ``min_tags`` tags over the last ``window_s`` seconds.
-When their median reprojection RMS exceeds ``min_px``, it gives the 1-sigma of tag position the
-misfit implies for the tags that carry none of their own. A least-squares pose absorbs the part of
+When they leave, in the median, more than ``min_noise_ratio`` times the residual the pixel noise
+explains (``sigma_px^2 (8 n - 6)`` for ``n`` tags: 8 numbers a tag, less the pose's 6), it gives the
+1-sigma of tag position the misfit implies for the tags that carry none of their own. A ratio, not
+a fixed pixel figure: a fix of four tags clustered in the view leaves about 1 px on a map whose tags
+are 2 cm off (the pose absorbs most of it), which a fixed 1.5 px floor let pass while the fix was
+13 cm off. A least-squares pose absorbs the part of
 the tags' errors that a camera move explains; what it leaves, for tags each off by ``sigma`` in
 every axis, is ``sigma^2 |(I - H) G|^2`` (``G``: the corners' Jacobian in the tags' positions,
 ``H``: the fit's hat matrix), so each fix's residual sum of squares over that gain estimates
@@ -55,11 +59,13 @@ class MapMisfitOptions:
         Fixes of fewer tags say little about the map (a single tag fits any pose).
     min_fixes : int
         Fewer fixes in the window: no verdict.
-    min_px : float
-        A median reprojection RMS above this, px, is a map that does not fit itself. Medians of
-        fixes of 3+ tags measured on the simulated scenarios (every 10th frame): tank 0.03 px,
-        ``tank_murky`` 0.07, ``turbid`` and ``turbid_wall`` 0.43 (90 % below 0.6); the ``survey``
-        map 3.9 px (10 % below 1.8).
+    min_noise_ratio : float
+        A window whose fixes leave, in the median, more than this many times the residual sum of
+        squares the pixel noise explains is a map that does not fit itself. At the configured
+        0.5 px and 4 tags, 2 is a reprojection RMS of 0.93 px. Median RMS of fixes of 3+ tags
+        measured on the simulated scenarios (every 10th frame): tank 0.03 px, ``tank_murky``
+        0.07, ``turbid`` and ``turbid_wall`` 0.43 (90 % below 0.6): ratios of 0.5 and less; the
+        ``survey`` map 3.9 px (10 % below 1.8).
     confidence : float
         The map sigma taken is this upper confidence bound of the estimate: a window sees a few
         tags, each fixed in its error, so the estimate has ``3 x tags - 6`` degrees of freedom
@@ -69,21 +75,26 @@ class MapMisfitOptions:
     window_s: float = 10.0
     min_tags: int = 3
     min_fixes: int = 15
-    min_px: float = 1.5
+    min_noise_ratio: float = 2.0
     confidence: float = 0.9
 
     def __post_init__(self) -> None:
-        if not (self.window_s > 0 and self.min_tags >= 2 and self.min_fixes >= 1 and self.min_px > 0
+        if not (self.window_s > 0 and self.min_tags >= 2 and self.min_fixes >= 1 and self.min_noise_ratio > 0
                 and 0.5 <= self.confidence < 1):
-            raise ValueError("MapMisfitOptions: window_s > 0, min_tags >= 2, min_fixes >= 1, min_px > 0, "
-                             "0.5 <= confidence < 1")
+            raise ValueError("MapMisfitOptions: window_s > 0, min_tags >= 2, min_fixes >= 1, "
+                             "min_noise_ratio > 0, 0.5 <= confidence < 1")
 
 
 class MapMisfit:
-    """The sliding window of fixes (see the module docstring)."""
+    """The sliding window of fixes (see the module docstring); ``pixel_sigma_px``: the corners'
+    1-sigma the fixes' residuals are judged against."""
 
-    def __init__(self, tagmap: TagMap, camera: CameraCalibration, options: MapMisfitOptions | None = None):
+    def __init__(self, tagmap: TagMap, camera: CameraCalibration, options: MapMisfitOptions | None = None,
+                 pixel_sigma_px: float = 0.5):
+        if not pixel_sigma_px > 0:
+            raise ValueError(f"MapMisfit: pixel_sigma_px must be > 0, got {pixel_sigma_px}")
         self.options = options or MapMisfitOptions()
+        self.pixel_sigma_px = float(pixel_sigma_px)
         geometry = tag_geometry(tagmap)
         self._corners = {i: c for i, (c, _) in geometry.items()}
         self._K, self._dist = camera.K, camera.dist
@@ -93,14 +104,18 @@ class MapMisfit:
         self._gain: list[float] = []  # ... and what a 1 m map error would leave, px^2 / m^2
         self._ids: list[tuple[int, ...]] = []  # ... and the tags it judged the map by
         self._seen: Counter[int] = Counter()  # those tags over the window (fixes with a gain)
-        # The RMS values kept sorted: a median at every fix is then an index, not a sort (np.median
-        # of the window's few hundred values at every frame cost more than the rest of the watch).
+        self._ratio: list[float] = []  # ... and its RSS over what the pixel noise explains
+        # Both kept sorted too: a median at every fix is then an index, not a sort (np.median of
+        # the window's few hundred values at every frame cost more than the rest of the watch).
         self._rms_sorted: list[float] = []
+        self._ratio_sorted: list[float] = []
         self.sigma_m = 0.0  # the map's implied position 1-sigma (0: the map fits)
         self.median_px: float | None = None
+        self.median_ratio: float | None = None  # the window's RSS over the noise's, median
 
-    def add(self, t_ns: int, tag_pose) -> None:
-        """One frame's multi-tag pose (``TagPoseResult`` or None), at ``t_ns``."""
+    def add(self, t_ns: int, tag_pose, noise_scale: float = 1.0) -> None:
+        """One frame's multi-tag pose (``TagPoseResult`` or None), at ``t_ns``; ``noise_scale``:
+        the pixel noise as the innovations show it, over ``pixel_sigma_px`` (``fusion.consistency``)."""
         o = self.options
         if tag_pose is None or tag_pose.n_tags < o.min_tags:
             return
@@ -111,8 +126,9 @@ class MapMisfit:
         if not math.isfinite(rms):
             return  # no number to judge the map by (and the sorted window needs ordered values)
         rss = rms**2 * 4 * n_mapped  # the RMS is over corners
+        ratio = rss / ((self.pixel_sigma_px * noise_scale) ** 2 * max(8 * n_mapped - 6, 1))
         gain = 0.0
-        if rms > 0.5 * o.min_px:  # a fix that fits (most, on a good map) implies no map error worth the cost
+        if ratio > 0.25 * o.min_noise_ratio:  # a fix that fits (most, on a good map): not worth the cost
             sens = self._sensitivity(tag_pose.T_world_cam, self.corners(tag_pose.tag_ids))
             if sens is None:
                 return
@@ -122,6 +138,7 @@ class MapMisfit:
             if loo is not None:
                 rss, gain, worst = loo
                 rms = math.sqrt(rss / (4 * (n_mapped - 1)))
+                ratio = rss / ((self.pixel_sigma_px * noise_scale) ** 2 * max(8 * (n_mapped - 1) - 6, 1))
                 ids = ids[:worst] + ids[worst + 1:]
         else:
             rss, ids = 0.0, ()
@@ -131,32 +148,37 @@ class MapMisfit:
         self._rss.insert(k, rss)
         self._gain.insert(k, gain)
         self._ids.insert(k, ids)
+        self._ratio.insert(k, ratio)
         self._seen.update(ids)
         bisect.insort(self._rms_sorted, rms)
+        bisect.insort(self._ratio_sorted, ratio)
         cut = bisect.bisect_left(self._t, self._t[-1] - int(o.window_s * 1e9))
         if cut:
             for v in self._rms[:cut]:
                 del self._rms_sorted[bisect.bisect_left(self._rms_sorted, v)]
+            for v in self._ratio[:cut]:
+                del self._ratio_sorted[bisect.bisect_left(self._ratio_sorted, v)]
             for gone in self._ids[:cut]:
                 self._seen.subtract(gone)
             self._seen = +self._seen  # drop the zero counts
             del self._t[:cut], self._rms[:cut], self._rss[:cut], self._gain[:cut], self._ids[:cut]
+            del self._ratio[:cut]
         if len(self._t) < o.min_fixes:
             return
-        m = _median(self._rms_sorted)
-        self.median_px = m
+        self.median_px = _median(self._rms_sorted)
+        self.median_ratio = _median(self._ratio_sorted)
         # pooled over the window's fixes (sum of residuals over sum of gains): the same few tags
         # seen for seconds may happen to fit each other, and a median would take their word
         sigma = 0.0
-        if m > o.min_px and sum(self._gain) > 0:
+        if self.median_ratio > o.min_noise_ratio and sum(self._gain) > 0:
             sigma = math.sqrt(sum(self._rss) / sum(self._gain) * _upper_factor(len(self._seen), o.confidence))
         if (sigma > 0) != (self.sigma_m > 0):
             if sigma > 0:
                 log.warning("the tag map does not fit itself: multi-tag poses miss their corners by "
                             "%.1f px (median of %d): tags taken as %.1f cm off; survey the tag field "
-                            "(seapose survey)", m, len(self._t), 100 * sigma)
+                            "(seapose survey)", self.median_px, len(self._t), 100 * sigma)
             else:
-                log.info("the tag map fits again (%.1f px)", m)
+                log.info("the tag map fits again (%.1f px)", self.median_px)
         self.sigma_m = sigma
 
     def _without_worst(self, tag_pose, JG: tuple, gain: float) -> tuple[float, float, int] | None:
@@ -244,6 +266,32 @@ class MapMisfit:
         dp_t = -R_wc @ (B_t[3:] + tx_Jl @ B_t[:3])
         return gain, dp @ dp.T, dp_t @ dp_t.T, (J, G)
 
+    def fix_map_cov(self, tag_pose, noise_scale: float = 1.0) -> np.ndarray | None:
+        """The camera-position covariance (3, 3) the map error gives this one fix, or None when
+        its tags fit each other as the pixel noise allows (or it has fewer than ``min_tags``).
+
+        For a filter started from the fix, before the window has a verdict: the fix's own residual
+        over its gain reads the map error (its upper ``confidence`` bound, from ``3 n - 6`` degrees
+        of freedom), or the window's sigma when larger, through the fix's whole geometry. Four
+        tags clustered in the view, 1.1 px RMS, put a fix 13 cm off with a pixel-noise 1-sigma of
+        1 cm: nothing else in the first half second says so."""
+        o = self.options
+        if tag_pose is None:
+            return None
+        ids = [i for i in tag_pose.tag_ids if i in self._corners]
+        n = len(ids)
+        rms = float(tag_pose.reproj_rms_px)
+        if n < o.min_tags or not math.isfinite(rms):
+            return None
+        rss = rms**2 * 4 * n
+        if rss / ((self.pixel_sigma_px * noise_scale) ** 2 * (8 * n - 6)) <= o.min_noise_ratio:
+            return None
+        sens = self._sensitivity(tag_pose.T_world_cam, self.corners(ids))
+        if sens is None:
+            return None
+        sigma2 = max(rss / sens[0] * _upper_factor(n, o.confidence), self.sigma_m**2)
+        return sigma2 * sens[1]
+
     def widen(self, obs):
         """``obs`` (``CornerObservations``) with the implied sigma on tags without a map sigma."""
         if self.sigma_m <= 0 or obs.n == 0:
@@ -269,8 +317,9 @@ class MapMisfit:
         return _floor_diag(P, sl, self.sigma_m**2 * np.diag(sens[2]))
 
     def status(self) -> dict:
-        m = self.median_px
+        m, r = self.median_px, self.median_ratio
         return {"fixes": len(self._t), "median_reproj_px": None if m is None else round(m, 2),
+                "median_noise_ratio": None if r is None else round(r, 2),
                 "map_sigma_m": round(self.sigma_m, 4)}
 
 

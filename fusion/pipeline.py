@@ -175,7 +175,8 @@ class Pipeline:
             vo = VisionOnlyOptions(pixel_sigma_px=fo.pixel_sigma_px if fo is not None else 0.5,
                                    tag_pose_sigma_px=self.options.sigma_px)
         fo = getattr(self.filter, "options", None)
-        misfit = MapMisfit(self.tagmap, self.calibration.camera, fo.map_misfit if fo is not None else None)
+        misfit = MapMisfit(self.tagmap, self.calibration.camera, fo.map_misfit if fo is not None else None,
+                           vo.pixel_sigma_px)
         return VisionOnlyEstimator(self.calibration.extrinsics.T_imu_cam, vo, misfit)
 
     # -- events -------------------------------------------------------------------------

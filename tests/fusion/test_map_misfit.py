@@ -74,7 +74,7 @@ def test_misfit_reads_the_map_error_the_fixes_leave_and_ignores_a_map_that_fits(
         wrong = _shifted(true_map, sigma, seed)
         actual = float(np.sqrt(np.mean([np.square(a.T_world_tag.t - b.T_world_tag.t)
                                         for a, b in zip(wrong.tags, true_map.tags, strict=True)])))
-        m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_px=0.5))
+        m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_noise_ratio=0.5))
         for k, fix in enumerate(_fixes(true_map, wrong, cam, 60, seed)):
             m.add(k * 10**8, fix)
         # the residual a fit leaves, over its gain, reads the tags' own error (not the misfit alone,
@@ -84,7 +84,7 @@ def test_misfit_reads_the_map_error_the_fixes_leave_and_ignores_a_map_that_fits(
         assert 0.6 * actual < estimate < 1.4 * actual, (sigma, actual, estimate)
         assert m.sigma_m > actual, (sigma, actual, m.sigma_m)
     # two-tag fixes say little and are left out
-    m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_px=0.5))
+    m = MapMisfit(wrong, cam, MapMisfitOptions(min_fixes=5, min_noise_ratio=0.5))
     two = TagMap(tags=wrong.tags[:2])
     for k, fix in enumerate(_fixes(TagMap(tags=true_map.tags[:2]), two, cam, 20, 5)):
         m.add(k * 10**8, fix)
@@ -103,7 +103,7 @@ def test_one_moved_tag_is_not_a_map_off_everywhere():
     for k, fix in enumerate(_fixes(true_map, moved, cam, 30, 6)):
         assert fix.reproj_rms_px > 1.5  # the joint fit does miss its corners by pixels
         m.add(k * 10**8, fix)
-    assert m.sigma_m == 0.0 and m.median_px < 0.5 * MapMisfitOptions().min_px
+    assert m.sigma_m == 0.0 and m.median_ratio < 0.5 * MapMisfitOptions().min_noise_ratio
 
 
 @pytest.mark.parametrize("turn", [0.05, 3.1])
@@ -194,7 +194,8 @@ def test_a_filter_on_a_map_off_by_centimetres_is_far_less_confidently_wrong():
               (ev[0], ev[1], ev[2], estimate_camera_pose(ev[2], wrong, cam, sigma_px=sc.pixel_sigma) if ev[2]
                else None, ev[4]) for ev in events]
     runs = {}
-    for name, misfit in (("watched", MapMisfitOptions()), ("taken as exact", MapMisfitOptions(min_px=1e9))):
+    exact = MapMisfitOptions(min_noise_ratio=1e9)
+    for name, misfit in (("watched", MapMisfitOptions()), ("taken as exact", exact)):
         f = PoseFilter(cam, wrong, ext, FilterOptions(pixel_sigma_px=0.5, map_misfit=misfit))
         err, nees = [], []
         for ev in events:
@@ -237,7 +238,7 @@ def test_the_window_median_and_pooled_sigma_are_those_of_the_window():
     of the fixes in the window (odd and even counts, out-of-order times, fixes leaving the window),
     and sigma is the window's residuals over its gains, pooled."""
     cam = CameraCalibration()
-    opts = MapMisfitOptions(min_fixes=1, window_s=0.5, min_px=0.1)
+    opts = MapMisfitOptions(min_fixes=1, window_s=0.5, min_noise_ratio=0.1)
     m = MapMisfit(_map(), cam, opts)
     rng = np.random.default_rng(4)
     kept: list[tuple[int, float, float, float]] = []
@@ -247,16 +248,106 @@ def test_the_window_median_and_pooled_sigma_are_those_of_the_window():
         fix = _fix(rms, at=(float(rng.uniform(-0.2, 0.2)), 0.0, float(rng.uniform(-3, -1))))
         m.add(t, fix)
         rss = gain = 0.0
-        if rms > 0.5 * opts.min_px:
+        ratio = rms**2 * 4 * 3 / (0.5**2 * (8 * 3 - 6))  # over what 0.5 px noise leaves 3 tags
+        if ratio > 0.25 * opts.min_noise_ratio:
             rss, gain = rms**2 * 4 * 3, m._sensitivity(fix.T_world_cam, m.corners(fix.tag_ids))[0]
-        kept.append((t, rms, rss, gain))
+        kept.append((t, rms, rss, gain, ratio))
         latest = max(x[0] for x in kept)
         kept = [x for x in kept if x[0] >= latest - 5 * 10**8]
-        med = float(np.median([x[1] for x in kept]))
-        assert m.median_px == med
+        assert m.median_px == float(np.median([x[1] for x in kept]))
+        med = float(np.median([x[4] for x in kept]))
+        assert m.median_ratio == pytest.approx(med, rel=1e-12)
         pooled = 0.0
         if med > 0.1 and any(x[3] for x in kept):  # the window's fixes judge tags 1, 2, 3
             pooled = math.sqrt(sum(x[2] for x in kept) / sum(x[3] for x in kept) * _upper_factor(3, 0.9))
         assert m.sigma_m == pytest.approx(pooled, rel=1e-9, abs=0.0)
     m.add(10**10, _fix(float("nan")))  # no number: ignored, not a broken window
     assert m.status()["fixes"] == len(kept)
+
+
+
+def _cluster_fixes(sigma_m: float, n: int, seed: int):
+    """(fix, true camera position, map) of four 15 cm tags 50 cm apart, seen from 1-1.4 m, each
+    on its own map draw with tags ``sigma_m`` off (1-sigma, each axis), exact corners. (Closer
+    clusters put fixes tens of cm off from 1 cm map errors, where the linearised covariance
+    reads the error 2-4 x low: the fix's rotation is then degrees off.)"""
+    import cv2
+
+    from fusion.detect import Detection
+
+    cam = CameraCalibration()
+    at = [np.array([0.5 * (i % 2), 0.5 * (i // 2), 0.0]) for i in range(4)]
+    true_map = TagMap(tags=tuple(Tag(1 + i, 0.15, Pose(np.eye(3), a)) for i, a in enumerate(at)))
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        wrong = _shifted(true_map, sigma_m, seed * 1000 + k)
+        c = np.array([0.25, 0.25, 0.0]) + np.array([*rng.uniform(-0.1, 0.1, 2), -rng.uniform(1.0, 1.4)])
+        T_cw = Pose(exp_so3(rng.normal(0.0, 0.05, 3)), c).inverse()
+        dets = []
+        for t in true_map.tags:
+            uv = cv2.projectPoints(t.corners_world(), cv2.Rodrigues(T_cw.R)[0], T_cw.t, cam.K, cam.dist)[0]
+            uv = uv.reshape(4, 2)
+            dets.append(Detection(t.id, uv, uv.mean(axis=0), 0, 50.0))
+        yield estimate_camera_pose(dets, wrong, cam, outlier_px=1e9), c, wrong
+
+
+def test_a_single_fix_on_tags_that_miss_each_other_carries_the_map_error_it_implies():
+    """A filter started from one fix has no window yet: ``fix_map_cov`` reads the map error from
+    that fix's own residual, through its geometry. Four tags in the view absorb most of their
+    map error into the pose; the pixel noise's covariance alone is then far too small."""
+    cam = CameraCalibration()
+    nees_map, nees_px = [], []
+    for fix, c, wrong in _cluster_fixes(0.01, 150, 3):
+        C = MapMisfit(wrong, cam).fix_map_cov(fix)
+        d = fix.T_world_cam.t - c
+        C_px = fix.cov_cam[3:, 3:] * 0.5**2
+        nees_px.append(float(d @ np.linalg.solve(C_px, d)))
+        if C is not None:
+            nees_map.append(float(d @ np.linalg.solve(C + C_px, d)))
+    # measured: NEES mean 1.6, none beyond 3 sigma (14.16), every fix but one read as off; the
+    # pixel noise alone: median NEES in the thousands
+    assert len(nees_map) >= 140
+    assert 0.5 < np.mean(nees_map) < 6.0 and np.mean(np.array(nees_map) > 14.16) <= 0.05
+    assert np.median(nees_px) > 100
+    # a fix whose tags fit each other as the pixel noise allows has no map error to carry
+    true_map = TagMap(tags=tuple(t for t in _grid_map().tags))
+    fix = next(_fixes(true_map, true_map, cam, 1, 2))
+    assert MapMisfit(true_map, cam).fix_map_cov(fix) is None
+
+
+def test_the_watch_judges_the_misfit_against_the_pixel_noise():
+    """Fixes of four tags missing their corners by 1.1 px leave three times what 0.5 px noise
+    explains: a map off (the 1.5 px floor of old let such a map pass as exact while a fix of it
+    was 13 cm off); the same fixes where the innovations show 1 px noise are the noise."""
+    ids = (1, 2, 3, 4)
+    m = MapMisfit(_map(), CameraCalibration(), MapMisfitOptions(min_fixes=5))
+    noisy = MapMisfit(_map(), CameraCalibration(), MapMisfitOptions(min_fixes=5))
+    for k in range(20):
+        fix = _fix(1.1, ids=ids, at=(0.3 + 0.01 * k, 0.05, -1.5))
+        m.add(k * 10**8, fix)
+        noisy.add(k * 10**8, fix, noise_scale=2.0)
+    assert m.median_ratio == pytest.approx(1.1**2 * 16 / (0.5**2 * 26))
+    assert m.sigma_m > 0.0
+    assert noisy.sigma_m == 0.0 and noisy.median_ratio < 1.0
+    with pytest.raises(ValueError):
+        MapMisfit(_map(), CameraCalibration(), pixel_sigma_px=0.0)
+
+
+def test_a_filter_started_on_a_map_that_misses_itself_starts_wide():
+    """The first fix alone says the map is off: the filter's position covariance starts at least
+    what that fix's map error implies, where a map taken as exact starts at the pixel noise's."""
+    from tests.fusion.ekf_truth_harness import make_events as _events
+
+    cam = CameraCalibration()
+    # one whose misfit (1-3 px) the initialisation takes as it is, unwidened, when the map is exact
+    fix, _, wrong = next(f for f in _cluster_fixes(0.01, 50, 5) if 1.0 < f[0].reproj_rms_px < 3.0)
+    _, _, _, _, ext = _events(Scenario(duration_s=0.5, seed=1), tagmap=_grid_map())
+    got = {}
+    for name, misfit in (("watched", MapMisfitOptions()), ("exact", MapMisfitOptions(min_noise_ratio=1e9))):
+        f = PoseFilter(cam, wrong, ext, FilterOptions(pixel_sigma_px=0.5, map_misfit=misfit))
+        up = f.add_frame(10**9, [], fix)
+        assert up.accepted and up.reason == "initialized"
+        got[name] = up.estimate.P[P_SL, P_SL]
+    C_map = MapMisfit(wrong, cam).fix_map_cov(fix)
+    assert np.all(np.diag(got["watched"]) >= np.diag(C_map))
+    assert np.trace(got["watched"]) > 5 * np.trace(got["exact"])
