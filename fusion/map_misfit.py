@@ -38,7 +38,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import skew
@@ -341,7 +341,7 @@ def _upper_factor(n_tags: int, confidence: float) -> float:
     """sigma^2's factor to its upper ``confidence`` bound from ``n_tags`` distinct tags: the pooled
     estimate has ``3 n - 6`` degrees of freedom (each tag's three offsets, less the pose's six)."""
     dof = max(3 * n_tags - 6, 1)
-    return dof / float(chi2.ppf(1.0 - confidence, dof))
+    return dof / float(chdtri(dof, confidence))  # chi2.ppf(1 - confidence), without scipy.stats' import
 
 
 def _median(s: list[float]) -> float:

@@ -8,7 +8,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from calibration_store.schema import Tag, TagMap
 from core.geometry import Pose, log_so3, rotation_angle
@@ -151,7 +151,7 @@ def pose_errors(surveyed: TagMap, truth: TagMap, covariance: dict[int, np.ndarra
     if len(nees):
         k = len(nees)
         out["nees_mean"] = float(nees.mean())
-        out["nees_mean_bounds_95"] = [float(chi2.ppf(0.025, 6 * k) / k), float(chi2.ppf(0.975, 6 * k) / k)]
-        out["nees_per_tag_bound_99"] = float(chi2.ppf(0.99, 6))
-        out["nees_over_99"] = int(np.sum(nees > chi2.ppf(0.99, 6)))
+        out["nees_mean_bounds_95"] = [float(chdtri(6 * k, 0.975) / k), float(chdtri(6 * k, 0.025) / k)]
+        out["nees_per_tag_bound_99"] = float(chdtri(6, 0.01))
+        out["nees_over_99"] = int(np.sum(nees > chdtri(6, 0.01)))
     return out
