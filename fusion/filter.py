@@ -81,6 +81,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         self._misfit = MapMisfit(tagmap, camera, o.map_misfit, o.pixel_sigma_px)
         self._needs_reinit: str | None = None
         self._reinit_count = 0
+        self._init_tags = 0  # tags of the fix the state was (re)initialised from
         self._reinit_reason: str | None = None
         self._last_update: FrameUpdate | None = None
         self._counts = {"imu": 0, "frames": 0, "accepted": 0, "rejected": 0, "tags_gated": 0,
@@ -186,6 +187,12 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
             re = self._initialize(t, tag_pose, int(t_ns), latency, reinit=True, why=why)
             if re.accepted:
                 self._needs_reinit = None
+                return self._finish(re)
+        if self._outvoted(tag_pose, e):
+            re = self._initialize(t, tag_pose, int(t_ns), latency, reinit=True,
+                                  why=f"a {tag_pose.n_tags}-tag fix contradicts the state begun from "
+                                      f"{self._init_tags} tag(s), not yet tracking")
+            if re.accepted:
                 return self._finish(re)
         res = self._apply_frame(e, obs, tag_pose)
         if res.tag_nis is not None:

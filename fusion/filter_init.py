@@ -81,6 +81,7 @@ class InitialisationMixin:
         self._repropagate(0)
         self._initialized = True
         self._converged = False
+        self._init_tags = tag_pose.n_tags
         self._consecutive_fail = 0
         self._first_fail_t = None
         self._last_accept_t = t
@@ -168,6 +169,32 @@ class InitialisationMixin:
             return x, P
         return inject(x, res.x), reset_covariance(res.P, res.x[TH_SL])
 
+    def _outvoted(self, tag_pose, e: HistoryEntry) -> bool:
+        """True when a state not yet ``tracking`` is contradicted by a fix of more tags than it
+        began from: their positions disagree beyond the gate of both covariances together.
+
+        An update cannot mend a state that far off (it is linearised there): on an unseen
+        ``turbid_wall`` seed a lone far tag's pose started the filter 94 cm off, its own frames
+        then shrank the covariance to 6 cm while the error stayed 70-80 cm, the first three-tag
+        frame's update moved it a third of the way, and the filter read ``tracking`` 46 cm off with
+        a 3 cm sigma. The fix with more tags is the one to start again from."""
+        o = self.options
+        if self._converged or tag_pose is None or tag_pose.n_tags < 2 or tag_pose.n_tags <= self._init_tags:
+            return False
+        widen = self._fix_widening(tag_pose)
+        if widen is None or not e.x.is_finite():
+            return False
+        d = tag_pose.T_world_cam.t - (e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t)
+        C_fix = np.asarray(tag_pose.cov_cam, float)[3:, 3:] * (widen * max(o.pixel_sigma_px, 1.0)) ** 2
+        C = e.P[P_SL, P_SL] + C_fix
+        C_map = self._misfit.fix_map_cov(tag_pose, self._monitor.scale)
+        if C_map is not None:
+            C = C + C_map
+        try:
+            m2 = float(d @ np.linalg.solve(C, d))
+        except np.linalg.LinAlgError:
+            return False
+        return m2 > chi2_gate(3, o.gate_probability)
 
     def _good_fix(self, tag_pose, e: HistoryEntry | None) -> bool:
         """A tag pose good enough to reinitialise from: several tags, or one unambiguous tag that
