@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from app.outputs.base import OutputContext, OutputHealth
-from core.geometry import Pose, quat_to_rotmat, rotmat_to_quat
+from core.geometry import Pose, rotmat_to_quat
 from core.samples import Frame, ImuSample
 from fusion.pipeline import FrameResult
 
@@ -91,6 +91,7 @@ class ThinnedTrack:
         self.max_points = max_points
         self._pts: list[np.ndarray] = []
         self.version = 0
+        self._segments: tuple[int, np.ndarray] | None = None  # (version, segments) last built
 
     def add(self, p: np.ndarray) -> bool:
         """Append ``p`` (3,) if far enough from the last point; True when the track changed."""
@@ -107,11 +108,15 @@ class ThinnedTrack:
         return np.array(self._pts) if self._pts else np.zeros((0, 3))
 
     def segments(self) -> np.ndarray:
-        """(N-1, 2, 3) consecutive segments for viser's line segments."""
-        pts = self.points()
-        if len(pts) < 2:
-            return np.zeros((0, 2, 3))
-        return np.stack([pts[:-1], pts[1:]], axis=1)
+        """(N-1, 2, 3) float32 consecutive segments for viser's line segments; built once per
+        version however many viewers draw them (read-only)."""
+        cached = self._segments
+        if cached is None or cached[0] != self.version:
+            pts = self.points().astype(np.float32)
+            segs = np.stack([pts[:-1], pts[1:]], axis=1) if len(pts) >= 2 else np.zeros((0, 2, 3), np.float32)
+            segs.flags.writeable = False
+            cached = self._segments = (self.version, segs)
+        return cached[1]
 
     def __len__(self) -> int:
         return len(self._pts)
@@ -133,9 +138,12 @@ class _Viewer:
         self.cleared = False
         self.sent: dict = {}  # what this viewer was last sent (``Viz3D._draw_viewer``): only changes go
         sc, gui = client.scene, client.gui
-        self.h_cam = sc.add_camera_frustum("/camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.15,
+        # The camera and the IMU axes hang under one frame at the IMU's pose: a pose update is one
+        # node's position and orientation, not two nodes' (the camera sits at T_imu_cam under it).
+        self.h_rig = sc.add_frame("/rig", show_axes=False, visible=False)
+        self.h_cam = sc.add_camera_frustum("/rig/camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.15,
                                            color=COLORS["fused"], visible=False)
-        self.h_imu = sc.add_frame("/imu", axes_length=0.12, axes_radius=0.006, visible=False)
+        self.h_imu = sc.add_frame("/rig/imu", axes_length=0.12, axes_radius=0.006, visible=False)
         self.h_truth_cam = sc.add_camera_frustum("/truth_camera", fov=viz.fov_y, aspect=viz.aspect, scale=0.1,
                                                  color=COLORS["truth"], visible=False)
         with gui.add_folder("Show"):
@@ -208,6 +216,7 @@ class Viz3D:
         self._survey: list[dict] = []  # survey_primitives() to show; drawn by the drawing thread
         self._survey_version = 0
         self._survey_drawn = 0
+        self._colors: dict[str, np.ndarray] = {}  # per trajectory kind: its segments' colours
 
     # -- the output protocol (pipeline thread) ----------------------------------------------
     def open(self) -> None:
@@ -409,31 +418,39 @@ class Viz3D:
         self._watched = bool(viewers)
         if not viewers:
             return
-        cam_pose = poses["fused"] or poses["tag"]
-        imu_pose = None
-        if cam_pose is not None:
-            imu_pose = _pq(latest["imu"]) if poses["fused"] is not None else None
-            if imu_pose is None:  # tag-only: the IMU through the extrinsic
-                R_imu_cam = ctx.calibration.extrinsics.T_imu_cam.R
-                R_world_imu = quat_to_rotmat(cam_pose[1]) @ R_imu_cam.T
-                imu_pose = (cam_pose[0], rotmat_to_quat(R_world_imu))
+        T_imu_cam = ctx.calibration.extrinsics.T_imu_cam
+        rig = None  # T_world_imu: the camera hangs under it at T_imu_cam
+        T_world_cam = latest["fused"] if latest["fused"] is not None else latest["tag"]
+        if latest["fused"] is not None and latest["imu"] is not None:
+            rig = _pq(latest["imu"])
+        elif T_world_cam is not None:  # tag-only: the IMU through the extrinsic
+            rig = _pq(T_world_cam @ T_imu_cam.inverse())
+        # what every viewer is sent, worked out once a tick
+        scene = {"rig": rig, "truth": poses["truth"], "cam_rel": _pq(T_imu_cam),
+                 "keys": {"rig_pose": _pose_key(rig), "truth_pose": _pose_key(poses["truth"]),
+                          "cam_rel": _pose_key(_pq(T_imu_cam))}}
         for v in viewers:
             try:
-                self._draw_viewer(v, poses, cam_pose, imu_pose, redraw_tracks)
+                self._draw_viewer(v, scene, redraw_tracks)
             except Exception:  # noqa: BLE001 - a viewer that just left
                 log.debug("3D view: drawing for a viewer failed", exc_info=True)
         self.updates += 1
         self.stats.sent("updates")
 
-    def _draw_viewer(self, v: _Viewer, poses: dict, cam_pose, imu_pose, redraw_tracks: bool) -> None:
+    def _draw_viewer(self, v: _Viewer, scene: dict, redraw_tracks: bool) -> None:
         """Send ``v`` what changed since its last update, in one ``atomic()`` block; nothing at all
-        (not even a wake-up of viser's loop) when nothing did (a camera at rest, a paused replay)."""
-        truth = poses["truth"]
+        (not even a wake-up of viser's loop) when nothing did (a camera at rest, a paused replay).
+
+        ``scene``: ``rig`` (T_world_imu as (position, wxyz) or None), ``truth`` (the true camera's),
+        ``cam_rel`` (T_imu_cam) and ``keys`` (their ``_pose_key``), the same for every viewer.
+        """
+        rig, truth = scene["rig"], scene["truth"]
         want = {
-            "cam_visible": cam_pose is not None and bool(v.cb["camera"].value),
-            "imu_visible": cam_pose is not None and bool(v.cb["imu"].value),
+            "rig_visible": rig is not None,
+            "cam_visible": bool(v.cb["camera"].value),
+            "imu_visible": bool(v.cb["imu"].value),
             "truth_visible": truth is not None and bool(v.cb["truth"].value),
-            "cam_pose": _pose_key(cam_pose), "imu_pose": _pose_key(imu_pose), "truth_pose": _pose_key(truth),
+            **scene["keys"],
         }
         tracks = v.tracks(self.tracks)
         for k in tracks:
@@ -445,18 +462,16 @@ class Viz3D:
             return
         c = v.client
         with c.atomic():
-            if "cam_visible" in changed:
-                v.h_cam.visible = want["cam_visible"]
-            if cam_pose is not None and "cam_pose" in changed:
-                v.h_cam.position, v.h_cam.wxyz = cam_pose[0], cam_pose[1]
-            if imu_pose is not None and "imu_pose" in changed:
-                v.h_imu.position, v.h_imu.wxyz = imu_pose
-            if "imu_visible" in changed:
-                v.h_imu.visible = want["imu_visible"]
-            if "truth_visible" in changed:
-                v.h_truth_cam.visible = want["truth_visible"]
+            if "cam_rel" in changed:
+                v.h_cam.position, v.h_cam.wxyz = scene["cam_rel"]
+            if rig is not None and "rig_pose" in changed:
+                v.h_rig.position, v.h_rig.wxyz = rig
+            for key, h in (("rig_visible", v.h_rig), ("cam_visible", v.h_cam), ("imu_visible", v.h_imu),
+                           ("truth_visible", v.h_truth_cam)):
+                if key in changed:
+                    h.visible = want[key]
             if truth is not None and "truth_pose" in changed:
-                v.h_truth_cam.position, v.h_truth_cam.wxyz = truth[0], truth[1]
+                v.h_truth_cam.position, v.h_truth_cam.wxyz = truth
             if v.cleared:  # drop this viewer's drawn trajectories; redrawn once they have points
                 v.cleared = False
                 for h in v.h_tracks.values():
@@ -464,14 +479,32 @@ class Viz3D:
                 v.h_tracks.clear()
             for k, tr in tracks.items():
                 visible = want[f"track_visible/{k}"]
+                h = v.h_tracks.get(k)
                 if k in redraw:
                     v.drawn_version[k] = tr.version
-                    v.h_tracks[k] = c.scene.add_line_segments(
-                        f"/traj/{k}", tr.segments(), COLORS[k], thickness=3.0, thickness_units="screen",
-                        visible=visible)
-                elif k in v.h_tracks and f"track_visible/{k}" in changed:
-                    v.h_tracks[k].visible = visible
+                    segs = tr.segments()
+                    if h is None:
+                        v.h_tracks[k] = c.scene.add_line_segments(
+                            f"/traj/{k}", segs, COLORS[k], thickness=3.0, thickness_units="screen",
+                            visible=visible)
+                        continue
+                    # the drawn node takes the new polyline: no new node (viser builds a node's
+                    # property table when it is made, dearer than the points)
+                    h.points = segs
+                    h.colors = self._track_colors(k, len(segs))
+                if h is not None and f"track_visible/{k}" in changed:
+                    h.visible = visible
         v.sent.update(want)
+
+    def _track_colors(self, kind: str, n: int) -> np.ndarray:
+        """(n, 2, 3) uint8 of ``kind``'s colour, kept for the last ``n`` asked (read-only)."""
+        cached = self._colors.get(kind)
+        if cached is None or len(cached) != n:
+            cached = np.empty((n, 2, 3), np.uint8)
+            cached[:] = COLORS[kind]
+            cached.flags.writeable = False
+            self._colors[kind] = cached
+        return cached
 
 
 _UNSENT = object()

@@ -96,9 +96,10 @@ def test_a_websocket_client_cannot_change_another_viewer(server):
         t_end = time.monotonic() + 30.0
         while time.monotonic() < t_end:
             t_live = time.monotonic() - 1.0
-            # the camera itself moves (a pose exists: the ground truth alone is not enough, or the
-            # frustum is still hidden for want of a pose and A's "off" changes nothing)
-            if all(any(m.get("type") == "SetPositionMessage" and m.get("name") == "/camera"
+            # the camera (its parent frame, at the IMU) moves (a pose exists: the ground truth alone
+            # is not enough, or the frustum is still hidden for want of a pose and A's "off" changes
+            # nothing)
+            if all(any(m.get("type") == "SetPositionMessage" and m.get("name") == "/rig"
                        for m in c.since(t_live)) for c in (a, b)):
                 break
             time.sleep(0.2)
@@ -118,9 +119,9 @@ def test_a_websocket_client_cannot_change_another_viewer(server):
         a.close()
         b.close()
     print(f"\n3D view: A sent 6 control updates; A then got {len(got_a)} messages, B {len(got_b)}; "
-          f"A's camera hidden: {_hidden(got_a, '/camera')}, B's: {_hidden(got_b, '/camera')}")
-    assert _hidden(got_a, "/camera")  # A's own view changed...
-    assert not _hidden(got_b, "/camera")  # ...B's did not
+          f"A's camera hidden: {_hidden(got_a, '/rig/camera')}, B's: {_hidden(got_b, '/rig/camera')}")
+    assert _hidden(got_a, "/rig/camera")  # A's own view changed...
+    assert not _hidden(got_b, "/rig/camera")  # ...B's did not
     assert not _hidden(got_b, "/traj/fused")
     assert not any(m.get("type") == "RemoveSceneNodeMessage" and str(m.get("name", "")).startswith("/traj")
                    for m in got_b)
