@@ -13,6 +13,7 @@ server down: the error lands in ``status()``.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -173,6 +174,7 @@ class Runtime:
         # The fused estimate of the snapshot (REST /pose, the SSE "pose"), taken at ``fused_hz`` on the
         # pipeline thread; its JSON is built on the first read after it changed (``_fused_view``).
         self._fused_est = None
+        self._t_fused_est = -math.inf  # monotonic time the snapshot's fused estimate was taken
         self._recorder: RecorderOutput | None = None
         self._recording_lock = threading.Lock()  # start / stop of the one recording
         # called (path, final status) after a recording is finished: e.g. the listing's index
@@ -218,7 +220,7 @@ class Runtime:
         return self._outputs
 
     def output_context(self) -> OutputContext:
-        return OutputContext(self.calibration, self.tagmap, self.estimate)
+        return OutputContext(self.calibration, self.tagmap, self.estimate, self.recent_estimate)
 
     def add_output(self, out: Output) -> None:
         """Feed ``out`` from the next event on (started now if the runtime runs, else by ``start``)."""
@@ -303,12 +305,25 @@ class Runtime:
         """Put the fused estimate at the latest event in the snapshot (pipeline thread only); False
         before the first fix. Its JSON is built when someone reads it, once per estimate."""
         est = self.estimate()
+        self._t_fused_est = time.monotonic()
         if est is None:
             return False
         if est is not self._fused_est:
             with self._lock:
                 self._fused_est = est  # a FusedEstimate owns copies of its arrays: safe to read anywhere
         return True
+
+    def recent_estimate(self, max_age_s: float):
+        """The snapshot's fused estimate if it was taken less than ``max_age_s`` ago, else one taken
+        now (pipeline thread only; None before the first fix).
+
+        An estimate resolves the covariance of the IMU steps since the last frame (0.7 ms here):
+        outputs that show the pose at a display rate (the SSE "pose", the 3D view) share the
+        snapshot's, taken at ``fused_hz``, instead of each taking one at another IMU sample.
+        """
+        if time.monotonic() - self._t_fused_est >= max_age_s:
+            self.refresh_fused()
+        return self._fused_est
 
     def _fused_view(self) -> dict | None:
         """The snapshot's fused pose as JSON (caller holds ``_lock``); the dict is never changed later."""
@@ -551,6 +566,7 @@ class Runtime:
         self._estimate_cache = None  # it was the old pipeline's
         with self._lock:
             self._fused_est = self._fused_cache = None
+        self._t_fused_est = -math.inf
         context = self.output_context()
         for out in self._outputs:
             self._call(out, "start", context)

@@ -50,11 +50,16 @@ class OutputContext:
     estimate : callable () -> fusion.filter.FusedEstimate or None
         The fused estimate at the latest IMU sample. Call it only from ``on_imu`` / ``on_frame``
         (it reads the filter, which belongs to the pipeline thread).
+    recent_estimate : callable (max_age_s) -> fusion.filter.FusedEstimate or None, optional
+        An estimate at most ``max_age_s`` old, shared with whoever asked before (the server's
+        snapshot); for a pose shown at a display rate. None: ``estimate`` is all there is. The
+        same thread rule.
     """
 
     calibration: Calibration
     tagmap: TagMap
     estimate: Callable[[], object | None]
+    recent_estimate: Callable[[float], object | None] | None = None
 
 
 @runtime_checkable

@@ -56,7 +56,9 @@ class SseOutput:
             self._t["imu"] = now
             bus.publish("imu", self.runtime.imu_record())
             self.stats.sent("imu")
-        if now - self._t["pose"] >= self.pose_period_s and self.runtime.refresh_fused():
+        # the snapshot's estimate if it is younger than a period (taken at ``fused_hz``): a new one
+        # only if not, so that the stream costs no covariance resolve of its own
+        if now - self._t["pose"] >= self.pose_period_s and self.runtime.recent_estimate(self.pose_period_s):
             self._t["pose"] = now
             bus.publish("pose", self.runtime.pose_payload())
             self.stats.sent("pose")
@@ -70,7 +72,7 @@ class SseOutput:
             self.runtime.bus.publish("detections", self.runtime.detections_event())
             self.stats.sent("detections")
         if result.mode == "vision_only" and now - self._t["pose"] >= self.pose_period_s \
-                and self.runtime.refresh_fused():  # no IMU: the pose moves at frames
+                and self.runtime.recent_estimate(self.pose_period_s):  # no IMU: the pose moves at frames
             self._t["pose"] = now
             self.runtime.bus.publish("pose", self.runtime.pose_payload())
             self.stats.sent("pose")

@@ -240,7 +240,9 @@ class Viz3D:
         if now - self._t_fused < 1.0 / rate or self.context is None:
             return
         self._t_fused = now
-        est = self.context.estimate()
+        # a display-rate pose: the server's recent estimate serves (no covariance resolved for us)
+        recent = self.context.recent_estimate
+        est = self.context.estimate() if recent is None else recent(1.0 / rate)
         if est is not None:
             with self._poses_lock:
                 self._poses["fused"], self._poses["imu"] = est.T_world_cam, est.T_world_imu

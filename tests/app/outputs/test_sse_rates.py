@@ -25,8 +25,8 @@ class _Runtime:
         self.built["imu"] += 1
         return {"t_ns": 0}
 
-    def refresh_fused(self):
-        return True
+    def recent_estimate(self, max_age_s):
+        return object()
 
     def pose_payload(self):
         self.built["pose"] += 1
