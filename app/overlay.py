@@ -100,7 +100,9 @@ def draw_overlay(image: np.ndarray, detections: list, pose_lines: list[str] | No
     -------
     numpy.ndarray (H, W, 3) uint8
     """
-    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    # the grey plane copied three times, as cvtColor(GRAY2BGR) does; cvtColor runs on OpenCV's
+    # thread pool, whose workers then spin for work: 2.0 ms of process CPU against 0.3 here
+    out = cv2.merge((image, image, image)) if image.ndim == 2 else image.copy()
     shift = 4  # sub-pixel drawing: coordinates scaled by 2**shift
     scale = float(1 << shift)
     for det in detections:

@@ -38,3 +38,12 @@ def test_text_at_the_image_edge_and_on_grey_frames():
     assert g.dtype == np.uint8 and (g < 60).any()
     out = draw_overlay(np.zeros((48, 64), np.uint8), [], ["pose"])
     assert out.shape == (48, 64, 3)
+
+
+def test_a_grey_frame_becomes_bgr_as_cvtcolor_makes_it():
+    rng = np.random.default_rng(0)
+    grey = rng.integers(0, 256, (48, 64), dtype=np.uint8)
+    out = draw_overlay(grey, [])  # nothing drawn: the conversion alone
+    assert out.shape == (48, 64, 3) and out.dtype == np.uint8
+    np.testing.assert_array_equal(out, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    assert not np.shares_memory(out, grey)
