@@ -46,20 +46,46 @@ class Subscription:
         self._cv = threading.Condition()
         self.dropped = 0
         self.closed = False
+        # A consumer that sends each name no sooner than some time (``app.streams.sse_events``)
+        # says when: name -> monotonic s. A message it could not send before it wakes by itself
+        # anyway (``_wake_at``) is queued without waking it (a thread's wake-up costs both sides
+        # tens of microseconds; an SSE stream got twice the messages it sent). Names missing
+        # from the dict never wake it. None: every message wakes the consumer.
+        self.hold_until: dict[str, float] | None = None
+        self._wake_at = math.inf  # when a waiting consumer wakes by itself
 
     def put(self, item: tuple[str, dict]) -> None:
         with self._cv:
             if len(self._q) == self._q.maxlen:
                 self.dropped += 1
             self._q.append(item)
-            self._cv.notify()
+            hold = self.hold_until
+            if hold is None or hold.get(item[0], math.inf) < self._wake_at:
+                self._cv.notify()
 
     def get(self, timeout: float | None = None) -> tuple[str, dict] | None:
         """Next message, or None after ``timeout`` seconds (or when closed)."""
         with self._cv:
             if not self._q and not self.closed:
-                self._cv.wait(timeout)
+                self._wait(timeout)
             return self._q.popleft() if self._q else None
+
+    def get_all(self, timeout: float | None = None) -> list[tuple[str, dict]]:
+        """Every queued message, oldest first; waits up to ``timeout`` s for one if none is queued
+        (woken sooner only by a message ``hold_until`` lets through)."""
+        with self._cv:
+            if not self._q and not self.closed:
+                self._wait(timeout)
+            items = list(self._q)
+            self._q.clear()
+            return items
+
+    def _wait(self, timeout: float | None) -> None:
+        self._wake_at = math.inf if timeout is None else time.monotonic() + timeout
+        try:
+            self._cv.wait(timeout)
+        finally:
+            self._wake_at = math.inf
 
     def close(self) -> None:
         self._bus.unsubscribe(self)

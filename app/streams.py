@@ -217,11 +217,13 @@ def sse_events(
 ) -> Iterator[bytes]:
     """Yield SSE messages from a bus subscription, coalesced per event name.
 
-    The subscription (``.get(timeout) -> (name, payload) | None``, bounded, dropping
-    the oldest) is drained continuously; for each name only the newest payload is
-    kept and sent at most ``rates_hz[name]`` times a second, so a fast source
-    (IMU at 100 Hz) never floods a browser and a slow client only loses stale
-    values, never slows the pipeline.
+    The subscription (``.get_all(timeout) -> [(name, payload), ...]`` or ``.get(timeout) ->
+    (name, payload) | None``, bounded, dropping the oldest) is drained continuously; for each
+    name only the newest payload is kept and sent at most ``rates_hz[name]`` times a second, so
+    a fast source (IMU at 100 Hz) never floods a browser and a slow client only loses stale
+    values, never slows the pipeline. The stream tells the subscription when each name may go
+    out next (``hold_until``), so a message that would only wait does not wake it, and the
+    messages due together go out in one chunk.
 
     Parameters
     ----------
@@ -240,6 +242,11 @@ def sse_events(
     sub = subscribe()
     t_start = time.monotonic()
     last_sent: dict[str, float] = {n: -math.inf for n in wanted}
+    # when each name may go out next: the subscription wakes this stream only for a message it
+    # can send before it wakes by itself (``app.runtime.Subscription.hold_until``)
+    hold = {n: -math.inf for n in wanted}
+    if hasattr(sub, "hold_until"):
+        sub.hold_until = hold
     pending: dict[str, dict] = {}
     seq = 0
     last_any = time.monotonic()
@@ -249,28 +256,42 @@ def sse_events(
             if name in wanted:
                 seq += 1
                 last_sent[name] = time.monotonic()
+                hold[name] = last_sent[name] + min_gap[name]
                 yield sse_message(name, payload, seq)
         while stop is None or not stop.is_set():
             now = time.monotonic()
             if max_duration_s is not None and now - t_start > max_duration_s:
                 return
-            # Wake at the earliest time a pending message may go out (a new message wakes it anyway).
+            # Wake at the earliest time a pending message may go out (or for a message that may).
             due = [last_sent[n] + min_gap[n] for n in pending]
             timeout = IDLE_WAIT_S if not due else max(0.0, min(min(due) - now, IDLE_WAIT_S))
-            item = sub.get(timeout)
-            if item is not None:
-                name, payload = item
+            for name, payload in _drain(sub, timeout):
                 if name in wanted:
-                    pending[name] = payload
+                    pending[name] = payload  # the newest of each name
             now = time.monotonic()
+            # what is due goes out in one chunk: one write to the socket, not one a message
+            out = []
             for name in list(pending):
                 if now - last_sent[name] >= min_gap[name]:
                     seq += 1
                     last_sent[name] = now
-                    last_any = now
-                    yield sse_message(name, pending.pop(name), seq)
+                    hold[name] = now + min_gap[name]
+                    out.append(sse_message(name, pending.pop(name), seq))
+            if out:
+                last_any = now
+                yield b"".join(out)
             if now - last_any > KEEPALIVE_S:
                 last_any = now
                 yield b": keepalive\n\n"
     finally:
         unsubscribe(sub)
+
+
+def _drain(sub, timeout: float) -> list[tuple[str, dict]]:
+    """Every message queued on ``sub`` (waiting up to ``timeout`` s for one); a subscription with
+    only ``get`` gives one at a time."""
+    get_all = getattr(sub, "get_all", None)
+    if get_all is not None:
+        return get_all(timeout)
+    item = sub.get(timeout)
+    return [] if item is None else [item]

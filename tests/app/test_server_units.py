@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import stat
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -81,7 +83,8 @@ def test_sse_coalesces_per_name_and_drops_oldest():
 
     th = threading.Thread(target=produce)
     th.start()
-    msgs = [m.decode() for m in gen if not m.startswith(b":")]
+    # a chunk holds every message due at once: split it into messages
+    msgs = [m for chunk in gen if not chunk.startswith(b":") for m in chunk.decode().split("\n\n") if m]
     th.join()
     assert subscribed.is_set()
     imu = [m for m in msgs if m.startswith("event: imu")]
@@ -163,3 +166,52 @@ def test_overlay_scaled_with_a_preview():
     # without the scale the outline would be drawn at the full frame's coordinates
     unscaled = draw_overlay(np.zeros((120, 160), np.uint8), [det])
     assert np.abs(outline_box(unscaled) - outline_box(ref)).max() > 20
+
+
+def test_a_message_that_would_only_wait_does_not_wake_the_stream():
+    bus = Broadcaster()
+    sub = bus.subscribe(8)
+    box: dict = {}
+
+    def consume(timeout):
+        t0 = time.monotonic()
+        box["items"], box["waited"] = sub.get_all(timeout), time.monotonic() - t0
+
+    # "imu" may go out only in 10 s: queued without a wake-up, collected when the wait ends
+    sub.hold_until = {"imu": time.monotonic() + 10.0, "pose": -math.inf}
+    th = threading.Thread(target=consume, args=(0.5,))
+    th.start()
+    time.sleep(0.05)
+    bus.publish("imu", {"i": 1})
+    bus.publish("other", {"i": 1})  # a name the stream does not send never wakes it either
+    th.join(10.0)
+    assert box["waited"] >= 0.45 and [n for n, _ in box["items"]] == ["imu", "other"]
+    # "pose" may go out now: it wakes the stream at once (long before its 30 s wait ends)
+    th = threading.Thread(target=consume, args=(30.0,))
+    th.start()
+    time.sleep(0.05)
+    bus.publish("pose", {"x": 1.0})
+    th.join(10.0)
+    assert not th.is_alive() and [n for n, _ in box["items"]] == ["pose"]
+    # a subscription without holds (the IMU wizard's) is woken by every message
+    plain = bus.subscribe(8)
+    th = threading.Thread(target=lambda: box.update(plain=plain.get(30.0)))
+    th.start()
+    time.sleep(0.05)
+    bus.publish("imu", {"i": 2})
+    th.join(10.0)
+    assert not th.is_alive() and box["plain"][0] == "imu"
+
+
+def test_messages_due_together_go_out_in_one_chunk():
+    bus = Broadcaster()
+    gen = sse_events(lambda: bus.subscribe(8), lambda s: s.close(), rates_hz={"imu": 10.0, "pose": 10.0},
+                     max_duration_s=5.0)
+    assert next(gen).startswith(b"retry:")  # the generator subscribed before its first yield
+    bus.publish("pose", {"x": 1.0})  # both queued while the stream is between two writes
+    bus.publish("imu", {"i": 1})
+    chunk = next(gen).decode()
+    assert chunk.count("event:") == 2 and "event: pose" in chunk and "event: imu" in chunk
+    assert chunk.endswith("\n\n") and chunk.count("\n\n") == 2
+    gen.close()
+    assert bus.n_subscribers == 0
