@@ -37,6 +37,11 @@ from fusion.tag_residuals import moved_tag_warning
 log = logging.getLogger(__name__)
 
 
+FUSED_DEMAND_S = 1.0  # a reader's wish for a fresh fused estimate holds this long
+FUSED_WAIT_S = 0.2  # a reader waits at most this for the pipeline thread to take one
+FUSED_SLACK_S = 0.02  # the estimate is taken at an IMU sample: this much later than wished
+
+
 class Subscription:
     """One subscriber's bounded queue of ``(event_name, payload)``; the oldest is dropped when full."""
 
@@ -143,7 +148,9 @@ class Broadcaster:
 @dataclass(frozen=True)
 class RuntimeOptions:
     pipeline: PipelineOptions = field(default_factory=PipelineOptions)
-    fused_hz: float = 30.0  # the snapshot's fused pose (REST /pose) is rebuilt this often, not per IMU sample
+    # the snapshot's fused pose (REST /pose) is at most 1 / fused_hz old while someone reads it, and
+    # not taken at all while nobody does (``Runtime.snapshot``)
+    fused_hz: float = 30.0
     status_publish_hz: float = 1.0
     restart_delay_s: float = 2.0  # after a rig failure, try again this much later
     recording_min_free_bytes: int = 500 << 20  # the recorder stops cleanly below this free space
@@ -197,10 +204,14 @@ class Runtime:
         self._truth_tag: tuple | None = None
         self._truth_fused: tuple | None = None
         self._truth_err_cache: tuple[tuple, dict | None] | None = None
-        # The fused estimate of the snapshot (REST /pose, the SSE "pose"), taken at ``fused_hz`` on the
-        # pipeline thread; its JSON is built on the first read after it changed (``_fused_view``).
+        # The fused estimate of the snapshot (REST /pose, the SSE "pose"), taken on the pipeline thread
+        # as often as its readers want it (``_want_fused``, ``recent_estimate``), never for nobody; its
+        # JSON is built on the first read after it changed (``_fused_view``).
         self._fused_est = None
         self._t_fused_est = -math.inf  # monotonic time the snapshot's fused estimate was taken
+        self._fused_demand: dict[float, float] = {}  # max age s a reader wants -> when it last asked
+        self._fused_cv = threading.Condition()  # notified when a fused estimate is taken
+        self._pipeline_ident: int | None = None  # threading.get_ident() of the thread stepping it
         self._recorder: RecorderOutput | None = None
         self._recording_lock = threading.Lock()  # start / stop of the one recording
         # called (path, final status) after a recording is finished: e.g. the listing's index
@@ -212,7 +223,7 @@ class Runtime:
         self._fused_cache: tuple[object, dict] | None = None  # (estimate, its JSON), built by a reader
         self._errors: deque[str] = deque(maxlen=20)
         self._state = "starting"
-        self._t_pub = {"fused": 0.0, "status": 0.0}
+        self._t_pub = {"status": 0.0}
         self._rate = {"imu": RateMeter(), "frames": RateMeter()}
         self._last_tag_t = None
         self._imu_latest: ImuSample | None = None
@@ -287,6 +298,7 @@ class Runtime:
                         break
                     self._handle(event)
                 if not self._stop.is_set():
+                    self.refresh_fused()  # the final estimate, for whoever reads it later
                     self._state = "ended"
                     log.info("source ended")
                     self._publish_status(force=True)
@@ -301,12 +313,13 @@ class Runtime:
 
     # -- event handling -----------------------------------------------------------------
     def _handle(self, event) -> None:
+        self._pipeline_ident = threading.get_ident()  # the thread that steps the pipeline (a test's too)
         if isinstance(event, Frame):
             result = self._pipeline.process_frame(event)
             self._rate["frames"].tick()
             self._on_frame(event, result)
             if result.mode == "vision_only":
-                self.refresh_fused()  # without an IMU the estimate moves at frames
+                self._refresh_fused_if_wanted()  # without an IMU the estimate moves at frames
             for out in self._outputs:
                 self._call(out, "on_frame", event, result)
         elif isinstance(event, ImuSample):
@@ -320,24 +333,53 @@ class Runtime:
     def _on_imu(self, sample: ImuSample) -> None:
         # kept as it came: converted to its JSON record only when someone reads it
         self._imu_latest = sample
-        # The fused estimate is built at ``fused_hz`` (or when an output asks), not at the IMU rate
-        # for nobody.
+        self._refresh_fused_if_wanted()
+
+    def _refresh_fused_if_wanted(self) -> None:
+        """Take the snapshot's fused estimate if a reader of the last ``FUSED_DEMAND_S`` wants one
+        younger than it is (``_want_fused``): at the rate someone reads it, never for nobody (an
+        estimate resolves the covariance since the last frame, 0.7 ms here)."""
+        demand = self._fused_demand
+        if not demand:
+            return
         now = time.monotonic()
-        if now - self._t_pub["fused"] >= 1.0 / self.options.fused_hz:
-            self._t_pub["fused"] = now
+        age = now - self._t_fused_est
+        for max_age, t_asked in list(demand.items()):
+            if now - t_asked > FUSED_DEMAND_S:
+                demand.pop(max_age, None)
+            elif age >= max_age:
+                self.refresh_fused()
+                return
+
+    def _want_fused(self, max_age_s: float) -> None:
+        """A reader off the pipeline thread wants the snapshot's fused estimate at most ``max_age_s``
+        old: kept so for ``FUSED_DEMAND_S``; if it has lapsed (nobody read it for a while), the
+        reader waits for the pipeline thread to take one (at its next event), at most
+        ``FUSED_WAIT_S``. Without a running pipeline thread (stepped by hand, or the source ended)
+        the reader takes it itself: nothing else touches the filter then."""
+        self._fused_demand[max_age_s] = time.monotonic()
+        if time.monotonic() - self._t_fused_est < 2.0 * max_age_s + FUSED_SLACK_S:
+            return  # kept up to date (one IMU sample late at most)
+        th = self._thread
+        if th is None or not th.is_alive():
             self.refresh_fused()
+            return
+        with self._fused_cv:
+            self._fused_cv.wait_for(lambda: time.monotonic() - self._t_fused_est < max_age_s + FUSED_SLACK_S,
+                                    FUSED_WAIT_S)
 
     def refresh_fused(self) -> bool:
-        """Put the fused estimate at the latest event in the snapshot (pipeline thread only); False
-        before the first fix. Its JSON is built when someone reads it, once per estimate."""
+        """Put the fused estimate at the latest event in the snapshot (pipeline thread only, or
+        none running); False before the first fix. Its JSON is built when someone reads it, once
+        per estimate."""
         est = self.estimate()
         self._t_fused_est = time.monotonic()
-        if est is None:
-            return False
-        if est is not self._fused_est:
+        if est is not None and est is not self._fused_est:
             with self._lock:
                 self._fused_est = est  # a FusedEstimate owns copies of its arrays: safe to read anywhere
-        return True
+        with self._fused_cv:
+            self._fused_cv.notify_all()
+        return est is not None
 
     def recent_estimate(self, max_age_s: float):
         """The snapshot's fused estimate if it was taken less than ``max_age_s`` ago, else one taken
@@ -345,7 +387,7 @@ class Runtime:
 
         An estimate resolves the covariance of the IMU steps since the last frame (0.7 ms here):
         outputs that show the pose at a display rate (the SSE "pose", the 3D view) share the
-        snapshot's, taken at ``fused_hz``, instead of each taking one at another IMU sample.
+        snapshot's instead of each taking one at another IMU sample.
         """
         if time.monotonic() - self._t_fused_est >= max_age_s:
             self.refresh_fused()
@@ -439,8 +481,11 @@ class Runtime:
         with self._lock:
             return self._view()["event"]
 
-    def pose_payload(self) -> dict:
-        """The SSE "pose" event: fused, tag-only and true poses as last seen."""
+    def pose_payload(self, max_age_s: float | None = None) -> dict:
+        """The SSE "pose" event: fused, tag-only and true poses as last seen, the fused one at most
+        ``max_age_s`` old (default ``1 / fused_hz``; on the pipeline thread: as it is)."""
+        if threading.get_ident() != self._pipeline_ident:
+            self._want_fused(1.0 / self.options.fused_hz if max_age_s is None else max_age_s)
         return self._pose_payload()
 
     def _pose_payload(self) -> dict:
@@ -457,7 +502,12 @@ class Runtime:
 
     # -- readers ------------------------------------------------------------------------
     def snapshot(self) -> dict:
-        """Latest values, JSON-ready: fused, pose (tag-only), imu, detections, truth, frame, update."""
+        """Latest values, JSON-ready: fused (at most ``1 / fused_hz`` old), pose (tag-only), imu,
+        detections, truth, frame, update."""
+        if threading.get_ident() != self._pipeline_ident:
+            self._want_fused(1.0 / self.options.fused_hz)
+        elif time.monotonic() - self._t_fused_est >= 1.0 / self.options.fused_hz:
+            self.refresh_fused()  # read where the pipeline is stepped: taken now if it is old
         with self._lock:
             snap = {"fused": self._fused_view()}
             view = self._view()

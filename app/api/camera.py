@@ -20,6 +20,9 @@ bp = Blueprint("camera", __name__, url_prefix="/api/v1")
 
 # Preview widths are rounded up to this step, so that dashboards of similar sizes share one encoding.
 WIDTH_STEP_PX = 160
+# The fused pose written on the video is at most this old (the SSE "pose" period): the runtime
+# keeps it so while a stream draws it, at no more than this rate (``Runtime.pose_payload``).
+OVERLAY_POSE_MAX_AGE_S = 0.1
 
 
 def preview_width(requested: int, frame_width: int) -> int:
@@ -65,7 +68,7 @@ class JpegCache:
                 h = max(1, round(image.shape[0] * s))
                 image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
             if overlay:
-                poses = rt.pose_payload()
+                poses = rt.pose_payload(OVERLAY_POSE_MAX_AGE_S)
                 est = poses.get("fused") or poses.get("tag")
                 label = "fused" if poses.get("fused") else "tags"
                 image = draw_overlay(image, detections, pose_text(est, label), image_scale=s)

@@ -16,7 +16,7 @@ bp = Blueprint("imu", __name__, url_prefix="/api/v1")
 
 @bp.get("/imu")
 def get_imu():
-    rec = get_runtime().snapshot().get("imu")
+    rec = get_runtime().imu_record()
     return jsonify({"sample": rec})
 
 

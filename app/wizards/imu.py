@@ -148,7 +148,7 @@ class ImuWizard:
 
     def poll(self) -> None:
         """Feed the runtime's latest sample (called by the API on every request and by a thread)."""
-        self.feed(self.runtime.snapshot().get("imu"))
+        self.feed(self.runtime.imu_record())
 
     def current_step(self) -> str:
         for s in STEPS:

@@ -1,8 +1,9 @@
-"""Outputs that show the pose at a display rate share the runtime's snapshot estimate: serving a
-dashboard takes no fused estimate (each one resolves covariances) beyond the snapshot's own."""
+"""The snapshot's fused estimate (each one resolves covariances) is taken as often as someone reads
+it and never for nobody; outputs that show the pose at a display rate share it."""
 
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 
 from app import runtime as runtime_mod
@@ -70,19 +71,51 @@ def _run(monkeypatch, outputs_for) -> tuple[Runtime, int, list]:
     return rt, taken[0], got
 
 
-def test_display_outputs_take_no_estimate_of_their_own(monkeypatch):
+def test_display_outputs_share_one_estimate_and_nobody_gets_none(monkeypatch):
     _, alone, _ = _run(monkeypatch, lambda rt: [])
+    assert alone == 0  # nobody reads the fused pose: none is taken (it was 30 a second)
     display = _Display(0.1)
     rt, served, got = _run(monkeypatch, lambda rt: [SseOutput(rt, imu_hz=20.0, pose_hz=30.0), display])
-    assert alone > 40  # the snapshot's, at fused_hz (30 a second) once the filter has a fix
-    # An SSE stream (pose at 10 a second) and a display at every IMU sample add none: they share
-    # the snapshot's estimate, at most 1 / fused_hz old (before, each took one at its own sample).
-    assert served <= alone + 2
+    # An SSE stream (pose at 10 a second) and a display asking at every IMU sample for a pose at
+    # most 0.1 s old share one estimate each 0.1 s of the 2 s (the first fix comes after ~0.1 s).
+    assert 12 <= served <= 22
     poses = [p for name, p in got if name == "pose"]
     assert len(poses) >= 15 and all(p["fused"] is not None for p in poses)
     assert any(e is not None for e in display.got)
     # what the display got is the snapshot's estimate itself, not a copy taken later
     assert display.got[-1] is rt._fused_est  # noqa: SLF001
+
+
+def test_a_reader_off_the_pipeline_thread_gets_a_fresh_estimate_once_it_asks():
+    rig = SimRig("tank", seed=1, duration_s=30.0, realtime=True)
+    rt = Runtime(rig)
+    taken = [0]
+    estimate = rt._pipeline.estimate  # noqa: SLF001
+
+    def counting():
+        taken[0] += 1
+        return estimate()
+
+    rt._pipeline.estimate = counting  # noqa: SLF001
+    rt.start()
+    try:
+        t_end = time.monotonic() + 20.0
+        while rt._pipeline.n_frames < 15 and time.monotonic() < t_end:  # noqa: SLF001 - past the first fix
+            time.sleep(0.05)
+        assert taken[0] == 0  # nobody read it yet
+        imu_before = rt.imu_record()
+        snap = rt.snapshot()  # waits (a little) for the pipeline thread to take one
+        while snap["fused"] is None and time.monotonic() < t_end:  # a starved host: it comes later
+            snap = rt.snapshot()
+        # taken after the request: at the IMU sample seen before it or a later one, not an old one
+        assert snap["fused"] is not None and taken[0] >= 1
+        assert snap["fused"]["t_ns"] >= imu_before["t_ns"]
+        time.sleep(2.0)  # nobody reads for longer than FUSED_DEMAND_S: no more estimates
+        idle = taken[0]
+        time.sleep(1.0)
+        assert taken[0] == idle
+    finally:
+        rt.stop()
 
 
 def test_an_estimate_older_than_asked_is_taken_anew(monkeypatch):

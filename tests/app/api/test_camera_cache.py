@@ -11,7 +11,7 @@ from app.api.camera import JpegCache
 
 
 class _Runtime:
-    def pose_payload(self) -> dict:
+    def pose_payload(self, max_age_s: float | None = None) -> dict:
         fused = {"position": [0.1, 0.2, 0.3], "rpy_deg": [1.0, 2.0, 3.0]}
         return {"fused": fused, "tag": None, "truth": None}
 

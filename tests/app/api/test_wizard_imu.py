@@ -34,6 +34,9 @@ class _FakeRuntime:
     def snapshot(self) -> dict:
         return {"imu": self.rec}
 
+    def imu_record(self) -> dict | None:
+        return self.rec
+
     def imu_device(self):
         return self.device
 
