@@ -184,17 +184,30 @@ class InitialisationMixin:
         widen = self._fix_widening(tag_pose)
         if widen is None or not e.x.is_finite():
             return False
-        d = tag_pose.T_world_cam.t - (e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t)
-        C_fix = np.asarray(tag_pose.cov_cam, float)[3:, 3:] * (widen * max(o.pixel_sigma_px, 1.0)) ** 2
-        C = e.P[P_SL, P_SL] + C_fix
+        gate = chi2_gate(3, o.gate_probability)
+        m2 = self._fix_m2(tag_pose, e, widen)
+        if m2 is None or m2 <= gate:
+            return False
+        # the map error the fix carries only lowers the distance: paid for when it could matter
         C_map = self._misfit.fix_map_cov(tag_pose, self._monitor.scale)
         if C_map is not None:
-            C = C + C_map
+            m2 = self._fix_m2(tag_pose, e, widen, C_map)
+        return m2 is not None and m2 > gate
+
+    def _fix_m2(self, tag_pose, e: HistoryEntry, widen: float = 1.0, C_more: np.ndarray | None = None
+                ) -> float | None:
+        """The squared Mahalanobis distance of a fix's camera position from the state's at ``e``,
+        under both covariances (the fix's at ``widen`` x its pixel sigma, plus ``C_more``); None
+        when singular."""
+        d = tag_pose.T_world_cam.t - (e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t)
+        s = widen * max(self.options.pixel_sigma_px, 1.0)
+        C = e.P[P_SL, P_SL] + np.asarray(tag_pose.cov_cam, float)[3:, 3:] * s**2
+        if C_more is not None:
+            C = C + C_more
         try:
-            m2 = float(d @ np.linalg.solve(C, d))
+            return float(d @ np.linalg.solve(C, d))
         except np.linalg.LinAlgError:
-            return False
-        return m2 > chi2_gate(3, o.gate_probability)
+            return None
 
     def _good_fix(self, tag_pose, e: HistoryEntry | None) -> bool:
         """A tag pose good enough to reinitialise from: several tags, or one unambiguous tag that
@@ -208,12 +221,6 @@ class InitialisationMixin:
             return True
         if tag_pose.ambiguity > o.reinit_max_ambiguity or e is None or not e.x.is_finite():
             return False
-        p_pred = e.x.p_world_imu + e.x.R_world_imu @ self._T_imu_cam.t
-        d = tag_pose.T_world_cam.t - p_pred
-        C = e.P[P_SL, P_SL] + np.asarray(tag_pose.cov_cam, float)[3:, 3:] * max(o.pixel_sigma_px, 1.0) ** 2
-        try:
-            m2 = float(d @ np.linalg.solve(C, d))
-        except np.linalg.LinAlgError:
-            return False
-        return m2 <= chi2_gate(3, o.gate_probability)
+        m2 = self._fix_m2(tag_pose, e)
+        return m2 is not None and m2 <= chi2_gate(3, o.gate_probability)
 

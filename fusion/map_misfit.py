@@ -126,7 +126,7 @@ class MapMisfit:
         if not math.isfinite(rms):
             return  # no number to judge the map by (and the sorted window needs ordered values)
         rss = rms**2 * 4 * n_mapped  # the RMS is over corners
-        ratio = rss / ((self.pixel_sigma_px * noise_scale) ** 2 * max(8 * n_mapped - 6, 1))
+        ratio = self._noise_ratio(rss, n_mapped, noise_scale)
         gain = 0.0
         if ratio > 0.25 * o.min_noise_ratio:  # a fix that fits (most, on a good map): not worth the cost
             sens = self._sensitivity(tag_pose.T_world_cam, self.corners(tag_pose.tag_ids))
@@ -138,7 +138,7 @@ class MapMisfit:
             if loo is not None:
                 rss, gain, worst = loo
                 rms = math.sqrt(rss / (4 * (n_mapped - 1)))
-                ratio = rss / ((self.pixel_sigma_px * noise_scale) ** 2 * max(8 * (n_mapped - 1) - 6, 1))
+                ratio = self._noise_ratio(rss, n_mapped - 1, noise_scale)
                 ids = ids[:worst] + ids[worst + 1:]
         else:
             rss, ids = 0.0, ()
@@ -180,6 +180,11 @@ class MapMisfit:
             else:
                 log.info("the tag map fits again (%.1f px)", self.median_px)
         self.sigma_m = sigma
+
+    def _noise_ratio(self, rss: float, n_tags: int, noise_scale: float) -> float:
+        """A fix's residual sum of squares over what the pixel noise leaves ``n_tags`` tags' corners
+        (8 numbers a tag, less the pose's 6)."""
+        return rss / ((self.pixel_sigma_px * noise_scale) ** 2 * max(8 * n_tags - 6, 1))
 
     def _without_worst(self, tag_pose, JG: tuple, gain: float) -> tuple[float, float, int] | None:
         """(residual sum of squares, gain, the tag's index) of the fix refitted without its worst
@@ -284,7 +289,7 @@ class MapMisfit:
         if n < o.min_tags or not math.isfinite(rms):
             return None
         rss = rms**2 * 4 * n
-        if rss / ((self.pixel_sigma_px * noise_scale) ** 2 * (8 * n - 6)) <= o.min_noise_ratio:
+        if self._noise_ratio(rss, n, noise_scale) <= o.min_noise_ratio:
             return None
         sens = self._sensitivity(tag_pose.T_world_cam, self.corners(ids))
         if sens is None:
