@@ -53,10 +53,13 @@ def test_pill_state_and_recovery_after_a_server_restart(chromium, browser_page, 
                                    timeout=30_000)
             # its colour follows the state (on a loaded machine the filter may not be tracking yet)
             colour = {"tracking": "ok", "initializing": "warn", "coasting": "warn", "lost": "bad"}
-            st = page.evaluate("document.getElementById('state-pill').dataset.state")
-            assert colour[st] in page.get_attribute("#state-pill", "class").split()
+            # state, class and text read in one go: the pill may change between two reads (tracking
+            # to coasting when a loaded host delays frames past the tracking timeout)
+            st, cls, text = page.evaluate("""() => { const p = document.getElementById('state-pill');
+                return [p.dataset.state, p.className, p.textContent]; }""")
+            assert colour[st] in cls.split()
             if st == "coasting":
-                assert "since a tag" in page.locator("#state-pill").text_content()
+                assert "since a tag" in text
             page.wait_for_function("document.getElementById('f-sigma-att').textContent !== '–'",
                                    timeout=30_000)
             page.wait_for_function("document.getElementById('video').naturalWidth > 0", timeout=30_000)
