@@ -65,7 +65,9 @@ def test_short_stress_run_reports_every_field():
     holes = live["injected_holes_ns"]
     assert len(holes) <= 1 and "live_to_clean_replay_rmse" in out
     dropped = out["replay"]["imu"]["samples"] - out["replay_same_holes"]["imu"]["samples"]
-    assert abs(dropped - sum(round((b - a) / 1e7) - 1 for a, b in holes)) <= len(holes)  # 100 Hz
+    # an open interval of L holds L / h - 1 to L / h + 1 samples of a 10 ms grid: its ends are the
+    # live stream's chip-stamped times, off the recording's grid by its stamping error
+    assert abs(dropped - sum((b - a) / 1e7 for a, b in holes)) <= len(holes)
 
 
 def test_injected_holes_are_the_intervals_the_stalls_left():
