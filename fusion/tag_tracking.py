@@ -41,6 +41,8 @@ from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose
 from fusion.detect import Detection, DetectorOptions, TagDetector
 
+_NEXT_CORNER = np.array([1, 2, 3, 0])  # TL->TR->BR->BL->TL: np.roll(uv, -1, axis=1)'s order
+
 
 @dataclass(frozen=True)
 class TrackingOptions:
@@ -282,13 +284,16 @@ class TrackingDetector:
         half the frame on the tank run."""
         h, w = shape[:2]
         t = self.tracking
+        # The same numbers as the plain numpy formulation (np.all, np.roll, np.linalg.norm, np.prod),
+        # with fewer calls: this runs every frame, and numpy's per-call overhead was most of its cost.
         T_cam_world = T_world_cam.inverse()
         p_cam = T_cam_world.apply(self._corners).reshape(-1, 4, 3)
-        in_front = np.all(p_cam[:, :, 2] > 0.05, axis=1)
-        if not np.any(in_front):
+        depth = p_cam[:, :, 2].min(axis=1)  # every corner in front <=> the nearest one is
+        in_front = depth > 0.05
+        if not in_front.any():
             return [], [], []
         ids = self._ids[in_front]
-        depth = p_cam[in_front, :, 2].min(axis=1)
+        depth = depth[in_front]
         corners = self._corners.reshape(-1, 4, 3)[in_front].reshape(-1, 3)
         rvec = cv2.Rodrigues(T_cam_world.R)[0]
         uv, _ = cv2.projectPoints(corners, rvec, T_cam_world.t, self.camera.K, self.camera.dist)
@@ -296,17 +301,19 @@ class TrackingDetector:
         lo, hi = uv.min(axis=1), uv.max(axis=1)  # (T, 2) bounding boxes
         b = self.detector.options.min_border_px
         # A tag cut by the frame's edge would be dropped by the detector: no region for it.
-        inside = np.all(lo >= b, axis=1) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
-        if not np.any(inside):
+        inside = (lo.min(axis=1) >= b) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
+        if not inside.any():
             return [], [], []
         ids, lo, hi, depth, uv = ids[inside], lo[inside], hi[inside], depth[inside], uv[inside]
-        sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).min(axis=1)
+        edge = uv - uv[:, _NEXT_CORNER]
+        sides = np.sqrt((edge * edge).sum(axis=2)).min(axis=1)
         f = float(max(self.camera.K[0, 0], self.camera.K[1, 1]))
         sigma_px = f * (sigma_attitude_rad + sigma_position_m / depth)
-        m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1) + t.sigma_margin * sigma_px)[:, None]
+        m = (t.margin_px + t.margin_frac * (hi - lo).max(axis=1) + t.sigma_margin * sigma_px)[:, None]
         x0y0 = np.maximum(np.floor(lo - m), 0).astype(int)
         x1y1 = np.minimum(np.ceil(hi + m) + 1, [w, h]).astype(int)
-        if np.prod(x1y1 - x0y0, axis=1).sum() > t.max_area_frac * w * h:
+        size = x1y1 - x0y0
+        if (size[:, 0] * size[:, 1]).sum() > t.max_area_frac * w * h:
             return None
         return ids.tolist(), [(x0, y0, x1, y1) for (x0, y0), (x1, y1) in zip(x0y0.tolist(), x1y1.tolist(),
                                                                              strict=True)], sides.tolist()

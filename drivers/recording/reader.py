@@ -12,6 +12,7 @@ replay reproduces the live arrival order. Unknown channels are ignored.
 
 from __future__ import annotations
 
+import bisect
 import io
 import logging
 import os
@@ -264,6 +265,9 @@ class Recording:
         poses = [rf.decode_pose(d[3], rf.TOPIC_GROUND_TRUTH)[1] for d in docs]
         o = np.argsort(times, kind="stable")
         self.gt_t = times[o]
+        # the same times as Python ints: a frame's look-up bisects them without numpy (its
+        # searchsorted cost 0.04-0.8 ms a call inside a replay, against 2 us here)
+        self._gt_t_list = self.gt_t.tolist()
         self.gt_p = np.array([poses[i].t for i in o])
         self.gt_q = np.array([poses[i].q_wxyz for i in o])
         self.gt_poses = [poses[i] for i in o]
@@ -272,8 +276,8 @@ class Recording:
         """``T_world_cam`` of ``/ground_truth/pose`` at ``t_ns`` (interpolated), or None outside it."""
         if not self.has_ground_truth:
             return None
-        t = self.gt_t
-        i = int(np.searchsorted(t, t_ns, side="left"))
+        t = self._gt_t_list
+        i = bisect.bisect_left(t, int(t_ns))
         if i < len(t) and t[i] == t_ns:
             return self.gt_poses[i]
         if i == 0 or i == len(t) or t[i] - t[i - 1] > _GT_MAX_GAP_NS:
