@@ -37,7 +37,7 @@ def _mid(a: np.ndarray, b: np.ndarray):
     operations, so numpy's numbers, without its per-call overhead at every step)."""
     if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype == np.float64:
         return [0.5 * (u + v) for u, v in zip(a.tolist(), b.tolist(), strict=True)]
-    return 0.5 * (np.asarray(a, float) + np.asarray(b, float))
+    return 0.5 * (a + b)
 
 
 class HistoryEntry:

@@ -135,3 +135,14 @@ def test_describe_uses_the_summary_or_the_index(recorded, tmp_path):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size * 3 // 4])
     d = describe_recording(cut)
     assert not d["complete"] and 0 < d["channels"]["/imu"] < 200
+
+
+def test_ground_truth_at_a_sample_time_is_that_sample_and_none_past_the_end(recorded):
+    path, _ = recorded
+    rig = ReplayRig(path)
+    rec = rig.recording
+    for i in (0, len(rec.gt_t) // 2, len(rec.gt_t) - 1):
+        t = int(rec.gt_t[i])
+        assert np.array_equal(rig.ground_truth(t).t, rec.gt_p[i])
+        assert rig.ground_truth(np.int64(t)) is not None  # a numpy time is looked up as an int
+    assert rig.ground_truth(int(rec.gt_t[-1]) + 1) is None

@@ -189,3 +189,54 @@ def test_a_tag_the_whole_frame_missed_is_demoted_by_the_budget_not_starved(sim_r
         searched.append(missed in ids)
     # the others first, then it: within full_every frames and a round of the others
     assert any(searched[:8]) and not searched[0]
+
+
+def _boxes_plain_numpy(track: TrackingDetector, shape, T_world_cam: Pose, sigma_p: float, sigma_a: float):
+    """The regions in the plain numpy formulation (np.all, np.roll, np.linalg.norm, np.prod): the
+    oracle of ``_predict``, which computes the same numbers with fewer calls."""
+    import cv2
+
+    h, w = shape[:2]
+    t, cam = track.tracking, track.camera
+    T_cam_world = T_world_cam.inverse()
+    p_cam = T_cam_world.apply(track._corners).reshape(-1, 4, 3)
+    in_front = np.all(p_cam[:, :, 2] > 0.05, axis=1)
+    if not np.any(in_front):
+        return [], [], []
+    ids, depth = track._ids[in_front], p_cam[in_front, :, 2].min(axis=1)
+    corners = track._corners.reshape(-1, 4, 3)[in_front].reshape(-1, 3)
+    uv, _ = cv2.projectPoints(corners, cv2.Rodrigues(T_cam_world.R)[0], T_cam_world.t, cam.K, cam.dist)
+    uv = uv.reshape(-1, 4, 2)
+    lo, hi = uv.min(axis=1), uv.max(axis=1)
+    b = track.detector.options.min_border_px
+    inside = np.all(lo >= b, axis=1) & (hi[:, 0] <= w - 1 - b) & (hi[:, 1] <= h - 1 - b)
+    if not np.any(inside):
+        return [], [], []
+    ids, lo, hi, depth, uv = ids[inside], lo[inside], hi[inside], depth[inside], uv[inside]
+    sides = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).min(axis=1)
+    sigma_px = float(max(cam.K[0, 0], cam.K[1, 1])) * (sigma_a + sigma_p / depth)
+    m = (t.margin_px + t.margin_frac * np.max(hi - lo, axis=1) + t.sigma_margin * sigma_px)[:, None]
+    x0y0 = np.maximum(np.floor(lo - m), 0).astype(int)
+    x1y1 = np.minimum(np.ceil(hi + m) + 1, [w, h]).astype(int)
+    if np.prod(x1y1 - x0y0, axis=1).sum() > t.max_area_frac * w * h:
+        return None
+    boxes = [tuple(a + b) for a, b in zip(x0y0.tolist(), x1y1.tolist(), strict=True)]
+    return ids.tolist(), boxes, sides.tolist()
+
+
+def test_predicted_regions_are_the_plain_formulations_numbers(sim_rig):
+    """Every frame of a short run, with the true pose, a pose pushed sideways (tags at the frame's
+    edge) and a large sigma (regions too large: None): the same ids, boxes and sides, exactly."""
+    rig, frames = _frames(sim_rig, 4, 1.5)
+    track = TrackingDetector(DetectorOptions(), rig.tagmap, rig.calibration.camera)
+    shape = frames[0].gray.shape
+    seen_none = seen_some = 0
+    for f in frames:
+        T = f.T_world_cam_true
+        shifted = Pose(T.R, T.t + T.R @ np.array([0.4, 0.1, 0.0]))
+        for pose, sp, sa in ((T, 0.002, 0.001), (shifted, 0.01, 0.0), (T, 0.5, 0.05)):
+            got = track._predict(shape, pose, sp, sa)
+            assert got == _boxes_plain_numpy(track, shape, pose, sp, sa)
+            seen_none += got is None
+            seen_some += bool(got and got[0])
+    assert seen_none and seen_some
