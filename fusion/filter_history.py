@@ -32,14 +32,6 @@ log = logging.getLogger(__name__)
 _RESOLVE_LOCK = threading.Lock()
 
 
-def _mid(a: np.ndarray, b: np.ndarray):
-    """``0.5 * (a + b)`` of two (3,) readings, as Python floats for float64 arrays (the same IEEE
-    operations, so numpy's numbers, without its per-call overhead at every step)."""
-    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype == np.float64:
-        return [0.5 * (u + v) for u, v in zip(a.tolist(), b.tolist(), strict=True)]
-    return 0.5 * (a + b)
-
-
 class HistoryEntry:
     """One point of the history: readings at ``t_ns`` and the state after everything applied there.
 
@@ -96,7 +88,7 @@ class HistoryEntry:
         """Advance the nominal state from ``prev`` over ``dt`` s (readings: the mean of the two
         entries'); the covariance is left pending. ``gap``: (inflate function, gap s), the widening
         of an IMU gap, applied after the step."""
-        self.x, kin = nominal_step(prev.x, _mid(prev.accel, self.accel), _mid(prev.gyro, self.gyro),
+        self.x, kin = nominal_step(prev.x, 0.5 * (prev.accel + self.accel), 0.5 * (prev.gyro + self.gyro),
                                    dt, noise.gravity)
         with _RESOLVE_LOCK:  # pending first: a reader in between resolves it rather than see None
             self._pending = (prev, prev.x, kin, dt, noise, gap)

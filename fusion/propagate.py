@@ -75,14 +75,11 @@ def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise
     """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
     kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
     R_f, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
-    # one array for the three matrices and one for the two vectors (numpy's per-call overhead is
-    # most of a step's cost); [a]x from the floats themselves: the same numbers as skew(a)
-    R, E_half, R_mid = np.array((R_f, E_f, R_mid_f)).reshape(3, 3, 3)
-    a_imu, u = np.array((a_f, u_f))
+    R, E_half, R_mid = (np.array(m).reshape(3, 3) for m in (R_f, E_f, R_mid_f))
+    a_imu, u = np.array(a_f), np.array(u_f)
     h = 0.5 * dt
     c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
-    a0, a1, a2 = a_f
-    RA = R_mid @ np.array(((0.0, -a2, a1), (a2, 0.0, -a0), (-a1, a0, 0.0)))
+    RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
     RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
@@ -140,18 +137,17 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid a_imu``). All on Python
     floats: numpy's overhead on 3-vectors costs more than the arithmetic, and a step's
     covariance, which needs arrays, is computed for a fraction of the steps."""
-    fp, fv, fq, fbg, fba, fk = x.floats()
-    mx, my, mz = accel.tolist() if isinstance(accel, np.ndarray) else map(float, accel)
-    bx, by, bz = fba
+    mx, my, mz = np.asarray(accel, float).tolist()
+    bx, by, bz = x.accel_bias.tolist()
     ux, uy, uz = mx - bx, my - by, mz - bz
-    k00, k01, k02, k10, k11, k12, k20, k21, k22 = fk
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = x.accel_gain.ravel().tolist()
     a0 = ux + (k00 * ux + k01 * uy + k02 * uz)
     a1 = uy + (k10 * ux + k11 * uy + k12 * uz)
     a2 = uz + (k20 * ux + k21 * uy + k22 * uz)
-    gx, gy, gz = gyro.tolist() if isinstance(gyro, np.ndarray) else map(float, gyro)
-    cx, cy, cz = fbg
+    gx, gy, gz = np.asarray(gyro, float).tolist()
+    cx, cy, cz = x.gyro_bias.tolist()
     wx, wy, wz = gx - cx, gy - cy, gz - cz
-    R = quat_to_rotmat_rows(fq)  # R_world_imu's numbers, without the array
+    R = quat_to_rotmat_rows(x.q_world_imu_wxyz)  # R_world_imu's numbers, without the array
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
     # turn tilts gravity by w dt / 2 and biases the acceleration by ~5 mm/s^2 at 100 Hz.
@@ -173,10 +169,10 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     f_world = (ax, ay, az)
     az -= gravity
     c = 0.5 * dt * dt
-    px, py, pz = fp
-    vx, vy, vz = fv
-    p_f = [px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az]
-    v_f = [vx + ax * dt, vy + ay * dt, vz + az * dt]
+    px, py, pz = x.p_world_imu.tolist()
+    vx, vy, vz = x.v_world.tolist()
+    p = np.array([px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az])
+    v = np.array([vx + ax * dt, vy + ay * dt, vz + az * dt])
     R_mid = (m00, m01, m02, m10, m11, m12, m20, m21, m22)
     a_imu, w_imu, u = (a0, a1, a2), (wx, wy, wz), (ux, uy, uz)
 
@@ -190,7 +186,7 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     else:
         dw, s = math.cos(0.5 * th), math.sin(0.5 * th) / th
     dx, dy, dz = s * rx, s * ry, s * rz
-    qw, qx, qy, qz = fq
+    qw, qx, qy, qz = x.q_world_imu_wxyz.tolist()
     nw = qw * dw - qx * dx - qy * dy - qz * dz
     nx = qw * dx + qx * dw + qy * dz - qz * dy
     ny = qw * dy - qx * dz + qy * dw + qz * dx
@@ -198,10 +194,8 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
-    q_f = [nw / n, nx / n, ny / n, nz / n]
-    x_new = NominalState(np.array(p_f), np.array(v_f), np.array(q_f), x.gyro_bias, x.accel_bias, x.accel_gain)
-    # the new state's floats are the ones its arrays were made from: the next step need not read them back
-    x_new.__dict__["_floats"] = (p_f, v_f, q_f, fbg, fba, fk)
+    q = np.array([nw / n, nx / n, ny / n, nz / n])
+    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain)
     return x_new, R, E, R_mid, a_imu, w_imu, u, f_world
 
 

@@ -66,17 +66,6 @@ class NominalState:
             self.__dict__["_R"] = R
         return R
 
-    def floats(self) -> tuple[list[float], ...]:
-        """(p, v, q, gyro bias, accel bias, accel gain row-major) as lists of Python floats, the
-        arrays' own numbers: the IMU step runs on floats, and a state's are taken once (kept as
-        ``R_world_imu`` is; a step's new state is given its own by ``fusion.propagate``)."""
-        f = self.__dict__.get("_floats")
-        if f is None:
-            f = (self.p_world_imu.tolist(), self.v_world.tolist(), self.q_world_imu_wxyz.tolist(),
-                 self.gyro_bias.tolist(), self.accel_bias.tolist(), self.accel_gain.ravel().tolist())
-            self.__dict__["_floats"] = f
-        return f
-
     @property
     def T_world_imu(self) -> Pose:
         return Pose(self.R_world_imu, self.p_world_imu.copy())
