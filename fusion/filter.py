@@ -239,7 +239,7 @@ class PoseFilter(ImuHistoryMixin, InitialisationMixin, FilterStatusMixin):
         if o.tag_measurement == "pose":
             if tag_pose is None:
                 return TagUpdate(False, "no_tag_pose", e.x, e.P)
-            if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
+            if not self._resolved(tag_pose, o.init_max_ambiguity):
                 return TagUpdate(False, "ambiguous_single_tag", e.x, e.P, n_tags=1)
             cov = tag_pose.cov_cam * (o.pixel_sigma_px**2)
             res = tag_pose_update(e.x, e.P, tag_pose.T_world_cam, cov, self._T_imu_cam, o.gate_probability,

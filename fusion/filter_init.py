@@ -36,7 +36,7 @@ class InitialisationMixin:
         prefix = "reinit_failed" if reinit else "not_initialized"
         if tag_pose is None:
             return FrameUpdate(t_cam_ns, False, f"{prefix}: no tag pose", latency_s=latency)
-        if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
+        if not self._resolved(tag_pose, o.init_max_ambiguity):
             return FrameUpdate(t_cam_ns, False, f"{prefix}: ambiguous single tag", n_tags=1,
                                latency_s=latency)
         widen = self._fix_widening(tag_pose)
@@ -209,6 +209,12 @@ class InitialisationMixin:
         except np.linalg.LinAlgError:
             return None
 
+    def _resolved(self, tag_pose, max_ambiguity: float) -> bool:
+        """Several tags, or one whose IPPE choice the pixel noise settles (``TagPoseResult.resolved``)."""
+        o = self.options
+        return tag_pose.resolved(max_ambiguity, o.pixel_sigma_px * self._monitor.scale,
+                                 o.single_tag_alt_probability)
+
     def _good_fix(self, tag_pose, e: HistoryEntry | None) -> bool:
         """A tag pose good enough to reinitialise from: several tags, or one unambiguous tag that
         agrees with the prediction at ``e`` (a state lost to its covariance agrees with anything;
@@ -219,7 +225,7 @@ class InitialisationMixin:
             return False
         if tag_pose.n_tags > 1:
             return True
-        if tag_pose.ambiguity > o.reinit_max_ambiguity or e is None or not e.x.is_finite():
+        if not self._resolved(tag_pose, o.reinit_max_ambiguity) or e is None or not e.x.is_finite():
             return False
         m2 = self._fix_m2(tag_pose, e)
         return m2 is not None and m2 <= chi2_gate(3, o.gate_probability)

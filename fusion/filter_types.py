@@ -70,6 +70,11 @@ class FilterOptions:
         the prediction (chi-square, 3 dof, at ``gate_probability``); otherwise a reinitialisation
         waits for several tags or for the state to be lost (a far single tag's two IPPE poses
         are often within noise of each other, and the wrong one is a metre off).
+    single_tag_alt_probability : float
+        ... and only if IPPE's other solution misfits the corners beyond this probability of the
+        pixel noise (``pixel_sigma_px`` as the innovation monitor scales it;
+        ``TagPoseResult.resolved``): a ratio below 0.3 still chose the wrong solution for about
+        10 % of the single tags on the simulated turbid recordings.
     init_max_reproj_px : float
         A tag pose initialises only if its reprojection RMS is below this, px ...
     inconsistent_fix_max_reproj_px : float
@@ -125,6 +130,7 @@ class FilterOptions:
     max_iterations: int = 3
     init_max_ambiguity: float = 0.3
     reinit_max_ambiguity: float = 0.3
+    single_tag_alt_probability: float = 0.95
     init_max_reproj_px: float = 3.0
     inconsistent_fix_max_reproj_px: float = 12.0
     inconsistent_fix_min_tags: int = 3
@@ -153,6 +159,9 @@ class FilterOptions:
                              f"got {self.tag_measurement!r}")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
+        if not 0.0 <= self.single_tag_alt_probability < 1.0:
+            raise ValueError("single_tag_alt_probability must be in [0, 1), "
+                             f"got {self.single_tag_alt_probability}")
         for name in ("pixel_sigma_px", "history_s", "range_ref_m", "view_cos_min", "init_sigma_velocity",
                      "tracking_timeout_s", "tracking_sigma_m", "lost_sigma_m", "attitude_sigma_rad",
                      "attitude_rate_hz", "yaw_offset_tau_s", "max_imu_gap_s", "init_max_reproj_px",

@@ -9,7 +9,9 @@ corners and the tag map, with OpenCV's distortion model handling undistortion:
   families such as tag16h5, or a tag moved since the survey) is left out and the pose solved again;
 - one tag: IPPE-square gives the two solutions of a planar square; the one with
   the lower reprojection error wins, and their error ratio says how ambiguous
-  the choice was (a tag seen nearly face-on flips between them).
+  the choice was (a tag seen nearly face-on flips between them). A ratio alone does not
+  resolve a far tag: both solutions can fit within the pixel noise, with the wrong one a
+  metre off (``TagPoseResult.resolved``).
 
 The covariance is the Gauss-Newton one, ``sigma_px^2 (J^T J)^-1``, from the
 reprojection Jacobian at the solution.
@@ -18,6 +20,7 @@ reprojection Jacobian at the solution.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,6 +54,9 @@ class TagPoseResult:
     ambiguity : float
         For a single tag: error(best) / error(second) of IPPE's two solutions
         (near 1: ambiguous). 0 for multi-tag solutions.
+    alt_reproj_rms_px : float
+        For a single tag: the reprojection RMS of IPPE's other solution, px (inf when there is
+        none, and for multi-tag solutions).
     rejected_ids : tuple[int, ...]
         Mapped tags seen but left out as outliers of the joint solution.
     residuals_px : numpy.ndarray (4 n, 2) or None
@@ -64,10 +70,27 @@ class TagPoseResult:
     ambiguity: float = 0.0
     rejected_ids: tuple[int, ...] = ()
     residuals_px: np.ndarray | None = None
+    alt_reproj_rms_px: float = math.inf
 
     @property
     def n_tags(self) -> int:
         return len(self.tag_ids)
+
+    def resolved(self, max_ambiguity: float, sigma_px: float, probability: float) -> bool:
+        """True for several tags, or for one whose IPPE choice is safe: the error ratio at most
+        ``max_ambiguity``, and the other solution's misfit beyond what ``sigma_px`` of corner
+        noise explains at ``probability`` (its 8 residuals less 6 dof: chi-square with 2 dof,
+        whose quantile is ``-2 ln(1 - p)``).
+
+        The ratio alone is not enough: on the simulated turbid recordings about 10 % of the single
+        tags with a ratio below 0.3 chose the wrong solution (20 cm to 2.5 m off), nearly all of
+        them far tags whose two solutions both fit within 0.3 px; with the other solution at
+        least 0.4 px off, 1-2 of 180-470 a recording were."""
+        if self.n_tags != 1:
+            return self.n_tags > 1
+        if self.ambiguity > max_ambiguity:
+            return False
+        return 8.0 * self.alt_reproj_rms_px**2 >= sigma_px**2 * -2.0 * math.log1p(-probability)
 
     @property
     def position_sigma_m(self) -> np.ndarray:
@@ -191,7 +214,7 @@ def estimate_camera_pose(
     if not ids:
         return None
     rejected: list[int] = []
-    ambiguity = 0.0
+    ambiguity, alt_rms = 0.0, math.inf
     projection = None  # the joint solution's (RMS, Jacobian), when the outlier check made it
     if len(ids) == 1:
         # IPPE-square needs the tag's own frame: solve there, then move to world.
@@ -205,7 +228,8 @@ def estimate_camera_pose(
         order = np.argsort(errs)
         best = order[0]
         if n > 1:
-            ambiguity = float(errs[best] / max(errs[order[1]], 1e-12))
+            alt_rms = float(errs[order[1]])
+            ambiguity = float(errs[best] / max(alt_rms, 1e-12))
         T_cam_tag = Pose(cv2.Rodrigues(rvecs[best])[0], tvecs[best].ravel())
         T_cam_world = T_cam_tag @ tag.T_world_tag.inverse()
         rvec = cv2.Rodrigues(T_cam_world.R)[0]
@@ -236,4 +260,4 @@ def estimate_camera_pose(
     rms, cov, residuals = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
                          cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected),
-                         residuals_px=residuals)
+                         residuals_px=residuals, alt_reproj_rms_px=alt_rms)

@@ -62,7 +62,9 @@ class VisionOnlyOptions:
         Chi-square gate of a tag pose (6 dof).
     init_max_ambiguity, init_max_reproj_px : float
         A pose good enough to start from: several tags, or one with IPPE's error ratio below this
-        and a reprojection RMS below ``init_max_reproj_px``.
+        and a reprojection RMS below ``init_max_reproj_px``, whose other IPPE solution misfits
+        beyond ``single_tag_alt_probability`` of the pixel noise (``TagPoseResult.resolved``).
+    single_tag_alt_probability : float
     init_sigma_velocity, init_sigma_rate : float
         1-sigma of the unknown velocity (m/s) and angular rate (rad/s) at the start.
     divergence_frames : int
@@ -77,6 +79,7 @@ class VisionOnlyOptions:
     tag_pose_sigma_px: float = 1.0
     gate_probability: float = 0.9999
     init_max_ambiguity: float = 0.3
+    single_tag_alt_probability: float = 0.95
     init_max_reproj_px: float = 3.0
     init_sigma_velocity: float = 0.5
     init_sigma_rate: float = 1.0
@@ -91,6 +94,9 @@ class VisionOnlyOptions:
                 raise ValueError(f"{name} must be > 0, got {v!r}")
         if not 0 < self.gate_probability < 1:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability!r}")
+        if not 0 <= self.single_tag_alt_probability < 1:
+            raise ValueError("single_tag_alt_probability must be in [0, 1), "
+                             f"got {self.single_tag_alt_probability!r}")
         if self.divergence_frames < 1:
             raise ValueError("divergence_frames must be >= 1")
 
@@ -242,7 +248,7 @@ class VisionOnlyEstimator:
     def _good_fix(self, tag_pose) -> bool:
         o = self.options
         return (tag_pose is not None and tag_pose.reproj_rms_px <= o.init_max_reproj_px
-                and (tag_pose.n_tags > 1 or tag_pose.ambiguity <= o.init_max_ambiguity))
+                and tag_pose.resolved(o.init_max_ambiguity, o.pixel_sigma_px, o.single_tag_alt_probability))
 
     def _initialize(self, t_ns: int, tag_pose, why: str | None) -> VisionUpdate:
         o = self.options

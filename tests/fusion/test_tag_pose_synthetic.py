@@ -1,5 +1,7 @@
 """Multi-tag and single-tag PnP on exactly projected corners (an oracle independent of rendering)."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
@@ -116,3 +118,37 @@ def test_a_false_decode_of_a_mapped_id_is_left_out():
     assert res.rejected_ids == (4,) and 4 not in res.tag_ids and res.n_tags == 5
     assert np.linalg.norm(res.T_world_cam.t - truth.t) < 0.005
     assert res.reproj_rms_px < 1.0
+
+
+def test_a_far_tag_whose_other_solution_fits_within_the_noise_is_not_resolved():
+    """A far tag seen nearly face-on: both IPPE solutions fit 0.3 px corners, and a ratio below
+    0.3 picks the wrong one (a metre off) more often than not. ``resolved`` refuses every such
+    pick, since the other solution misfits by no more than the noise; a near tilted tag, whose
+    wrong solution misses by pixels, is resolved every time."""
+    cam, tm = CameraCalibration(), floor_map(1, size=0.1)
+    rng = np.random.default_rng(0)
+
+    def picks(dist, tilt):
+        T = Pose(rpy_to_rotmat(np.pi + tilt, 0.05, 0.3),
+                 np.array([0.0, -dist * np.sin(tilt), dist * np.cos(tilt)]))
+        out = []
+        for _ in range(300):
+            res = estimate_camera_pose(project(tm, cam, T, 0.3, rng), tm, cam, sigma_px=0.5)
+            if res is not None and res.ambiguity <= 0.3:
+                out.append((np.linalg.norm(res.T_world_cam.t - T.t) > 0.2, res.resolved(0.3, 0.5, 0.95)))
+        return out
+
+    far = picks(2.5, 0.15)
+    assert sum(wrong for wrong, _ in far) >= 5  # the ratio alone lets wrong picks through
+    assert not any(resolved for wrong, resolved in far if wrong)
+    near = picks(1.0, 0.5)
+    assert len(near) > 250 and all(resolved and not wrong for wrong, resolved in near)
+    # several tags need no IPPE choice; a ratio above the bound is never resolved
+    several = estimate_camera_pose(project(floor_map(), cam, looking_down(0.2, 0.2, 1.5)), floor_map(), cam)
+    assert several.resolved(0.3, 0.5, 0.95)
+    assert not replace(near_pose(cam, tm), ambiguity=0.5).resolved(0.3, 0.5, 0.95)
+
+
+def near_pose(cam, tm):
+    T = Pose(rpy_to_rotmat(np.pi + 0.5, 0.05, 0.3), np.array([0.0, -0.48, 0.88]))
+    return estimate_camera_pose(project(tm, cam, T), tm, cam)
