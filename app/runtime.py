@@ -43,54 +43,65 @@ FUSED_SLACK_S = 0.02  # the estimate is taken at an IMU sample: this much later 
 
 
 class Subscription:
-    """One subscriber's bounded queue of ``(event_name, payload)``; the oldest is dropped when full."""
+    """One subscriber's bounded queue of ``(event_name, payload)``; the oldest is dropped when full.
 
-    def __init__(self, bus: Broadcaster, maxlen: int):
+    ``names``: the event names it takes (None: every name); any other is neither queued nor wakes
+    it, and the publisher need not build it for this subscriber (``Broadcaster.wants``).
+    """
+
+    def __init__(self, bus: Broadcaster, maxlen: int, names: frozenset[str] | None = None):
         self._bus = bus
+        self.names = names
         self._q: deque[tuple[str, dict]] = deque(maxlen=maxlen)
         self._cv = threading.Condition()
         self.dropped = 0
         self.closed = False
         # A consumer that sends each name no sooner than some time (``app.streams.sse_events``)
-        # says when: name -> monotonic s. A message it could not send before it wakes by itself
-        # anyway (``_wake_at``) is queued without waking it (a thread's wake-up costs both sides
-        # tens of microseconds; an SSE stream got twice the messages it sent). Names missing
-        # from the dict never wake it. None: every message wakes the consumer.
+        # says when: name -> monotonic s. A message it could not send yet is queued without
+        # waking it (a thread's wake-up costs both sides tens of microseconds; an SSE stream got
+        # twice the messages it sent): it goes out with the next message that wakes it, or when
+        # the consumer's wait ends. Names missing from the dict never wake it. None: every
+        # message wakes the consumer.
         self.hold_until: dict[str, float] | None = None
-        self._wake_at = math.inf  # when a waiting consumer wakes by itself
 
     def put(self, item: tuple[str, dict]) -> None:
+        self.put_many((item,))
+
+    def put_many(self, items) -> None:
+        """Queue ``items`` (those of the names it takes) with at most one wake-up of the consumer:
+        messages published together are read together."""
+        names = self.names
+        wake = False
         with self._cv:
-            if len(self._q) == self._q.maxlen:
-                self.dropped += 1
-            self._q.append(item)
             hold = self.hold_until
-            if hold is None or hold.get(item[0], math.inf) < self._wake_at:
+            now = time.monotonic() if hold is not None else 0.0
+            for item in items:
+                if names is not None and item[0] not in names:
+                    continue
+                if len(self._q) == self._q.maxlen:
+                    self.dropped += 1
+                self._q.append(item)
+                if hold is None or hold.get(item[0], math.inf) <= now:
+                    wake = True
+            if wake:
                 self._cv.notify()
 
     def get(self, timeout: float | None = None) -> tuple[str, dict] | None:
         """Next message, or None after ``timeout`` seconds (or when closed)."""
         with self._cv:
             if not self._q and not self.closed:
-                self._wait(timeout)
+                self._cv.wait(timeout)
             return self._q.popleft() if self._q else None
 
     def get_all(self, timeout: float | None = None) -> list[tuple[str, dict]]:
-        """Every queued message, oldest first; waits up to ``timeout`` s for one if none is queued
-        (woken sooner only by a message ``hold_until`` lets through)."""
+        """Every queued message, oldest first; waits up to ``timeout`` s for one that may go out
+        now (``hold_until``) if none is queued."""
         with self._cv:
             if not self._q and not self.closed:
-                self._wait(timeout)
+                self._cv.wait(timeout)
             items = list(self._q)
             self._q.clear()
             return items
-
-    def _wait(self, timeout: float | None) -> None:
-        self._wake_at = math.inf if timeout is None else time.monotonic() + timeout
-        try:
-            self._cv.wait(timeout)
-        finally:
-            self._wake_at = math.inf
 
     def close(self) -> None:
         self._bus.unsubscribe(self)
@@ -118,17 +129,37 @@ class Broadcaster:
     def __init__(self):
         self._subs: list[Subscription] = []
         self._lock = threading.Lock()
+        # the names some subscriber takes (None: one takes every name), replaced whole on each
+        # (un)subscribe so that ``wants`` reads it without the lock
+        self._wanted: frozenset[str] | None = frozenset()
 
-    def subscribe(self, maxlen: int = 256) -> Subscription:
-        sub = Subscription(self, maxlen)
+    def subscribe(self, maxlen: int = 256, names=None) -> Subscription:
+        """A new subscription taking the event ``names`` (None: every name)."""
+        sub = Subscription(self, maxlen, None if names is None else frozenset(names))
         with self._lock:
             self._subs.append(sub)
+            self._update_wanted()
         return sub
 
     def unsubscribe(self, sub: Subscription) -> None:
         with self._lock:
             if sub in self._subs:
                 self._subs.remove(sub)
+                self._update_wanted()
+
+    def _update_wanted(self) -> None:
+        wanted: set[str] = set()
+        for s in self._subs:
+            if s.names is None:
+                self._wanted = None
+                return
+            wanted |= s.names
+        self._wanted = frozenset(wanted)
+
+    def wants(self, name: str) -> bool:
+        """True if some subscriber takes ``name``: a payload nobody takes need not be built."""
+        wanted = self._wanted
+        return wanted is None or name in wanted
 
     @property
     def n_subscribers(self) -> int:
@@ -143,6 +174,18 @@ class Broadcaster:
         message = payload if payload is None or isinstance(payload, Message) else Message(payload)
         for s in subs:
             s.put((name, message))
+
+    def publish_many(self, items: Sequence[tuple[str, dict]]) -> None:
+        """Publish ``(name, payload)`` pairs together: each subscriber is woken once for all."""
+        if not items:
+            return
+        with self._lock:
+            subs = list(self._subs)
+        if not subs:
+            return
+        batch = [(name, p if p is None or isinstance(p, Message) else Message(p)) for name, p in items]
+        for s in subs:
+            s.put_many(batch)
 
 
 @dataclass(frozen=True)
@@ -497,7 +540,7 @@ class Runtime:
         now = time.monotonic()
         if force or now - self._t_pub["status"] >= 1.0 / self.options.status_publish_hz:
             self._t_pub["status"] = now
-            if self.bus.n_subscribers:  # status() costs milliseconds: built only for a listener
+            if self.bus.wants("status"):  # status() costs milliseconds: built only for a listener
                 self.bus.publish("status", self.status())
 
     # -- readers ------------------------------------------------------------------------

@@ -13,8 +13,12 @@ from dataclasses import dataclass, field
 log = logging.getLogger(__name__)
 
 # Per event name: the longest gap between two messages of that name on one stream is
-# not bounded, the shortest is 1/rate. 10 + 10 + 5 + 1 = 26 messages/s at most.
+# not bounded, the shortest is (1 - DUE_EARLY)/rate. 10 + 10 + 5 + 1 = 26 messages/s at most.
 DEFAULT_RATES_HZ: dict[str, float] = {"pose": 10.0, "imu": 10.0, "detections": 5.0, "status": 1.0}
+# A message may go out this fraction of its period early: messages published together at the
+# stream's rates (``app.outputs.sse``) then go out together despite the threads' wake-up jitter,
+# instead of the stream waking again a millisecond later for the one not quite due.
+DUE_EARLY = 0.1
 KEEPALIVE_S = 5.0  # a comment line this often finds clients that left while nothing happens
 IDLE_WAIT_S = 0.25  # a stream with nothing to send looks at its end time and ``stop`` this often
 
@@ -219,11 +223,13 @@ def sse_events(
 
     The subscription (``.get_all(timeout) -> [(name, payload), ...]`` or ``.get(timeout) ->
     (name, payload) | None``, bounded, dropping the oldest) is drained continuously; for each
-    name only the newest payload is kept and sent at most ``rates_hz[name]`` times a second, so
+    name only the newest payload is kept and sent at most ``rates_hz[name]`` times a second (a
+    message may go out ``DUE_EARLY`` of a period early, to join others due), so
     a fast source (IMU at 100 Hz) never floods a browser and a slow client only loses stale
     values, never slows the pipeline. The stream tells the subscription when each name may go
-    out next (``hold_until``), so a message that would only wait does not wake it, and the
-    messages due together go out in one chunk.
+    out next (``hold_until``), so a message that would only wait does not wake it (it goes out
+    with the next one that does, or within ``IDLE_WAIT_S``), and the messages due together go
+    out in one chunk.
 
     Parameters
     ----------
@@ -238,7 +244,7 @@ def sse_events(
     """
     rates = dict(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
     wanted = set(rates) if names is None else set(names) & set(rates)
-    min_gap = {n: 1.0 / rates[n] for n in wanted}
+    min_gap = {n: (1.0 - DUE_EARLY) / rates[n] for n in wanted}
     sub = subscribe()
     t_start = time.monotonic()
     last_sent: dict[str, float] = {n: -math.inf for n in wanted}
@@ -262,10 +268,9 @@ def sse_events(
             now = time.monotonic()
             if max_duration_s is not None and now - t_start > max_duration_s:
                 return
-            # Wake at the earliest time a pending message may go out (or for a message that may).
-            due = [last_sent[n] + min_gap[n] for n in pending]
-            timeout = IDLE_WAIT_S if not due else max(0.0, min(min(due) - now, IDLE_WAIT_S))
-            for name, payload in _drain(sub, timeout):
+            # Woken by a message that may go out now: one held back then goes out with it (the
+            # publisher sends what is due together, at the rates), else at the end of the wait.
+            for name, payload in _drain(sub, IDLE_WAIT_S):
                 if name in wanted:
                     pending[name] = payload  # the newest of each name
             now = time.monotonic()

@@ -53,8 +53,8 @@ def stream():
             hub.add_dropped(int(getattr(sub, "dropped", 0)))
             sub.close()
 
-        gen = sse_events(lambda: rt.bus.subscribe(QUEUE_LEN), unsubscribe, names=names, initial=initial,
-                         max_duration_s=max_s or None)
+        gen = sse_events(lambda: rt.bus.subscribe(QUEUE_LEN, names), unsubscribe, names=names,
+                         initial=initial, max_duration_s=max_s or None)
         resp = Response(stream_with_context(gen), mimetype="text/event-stream")
     except BaseException:
         release()

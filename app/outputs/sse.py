@@ -5,7 +5,10 @@ oldest message is dropped for a slow browser), so it never blocks the pipeline. 
 ``[outputs.sse]``'s, but "pose" and "detections", which only the streams read, are published no
 faster than a stream sends them (``app.streams.DEFAULT_RATES_HZ``: 10 and 5 a second): a stream
 keeps the newest of each and drops the rest, so anything faster is built for nobody ("imu" also
-feeds the IMU wizard, at its own rate).
+feeds the IMU wizard, at its own rate). A name no subscriber takes is not built at all
+(``Broadcaster.wants``: the IMU wizard takes "imu" only), and what a stream sends together
+(the IMU sample, the pose, the latest frame's detections) is published together, one wake-up of
+each stream a pose period rather than one per event.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ class SseOutput:
         self.pose_period_s = max(1.0 / pose_hz, 1.0 / DEFAULT_RATES_HZ["pose"])
         self.detections_period_s = 1.0 / DEFAULT_RATES_HZ["detections"]
         self._t = {"imu": 0.0, "pose": 0.0, "detections": 0.0}
+        self._new_frame = False  # a frame came since the last "detections" went out
         self.stats = OutputHealth()
 
     def start(self, context: OutputContext) -> None:
@@ -52,30 +56,55 @@ class SseOutput:
         if not bus.n_subscribers:
             return  # no browser listens: no payload is built for nobody
         now = time.monotonic()
-        if now - self._t["imu"] >= self.imu_period_s:
+        batch: list[tuple[str, dict]] = []
+        pose = self._pose_due(now, bus)
+        # "imu" goes out with each pose too: what a stream sends at once is published at once, so
+        # each stream is woken once for all of it (a wake-up costs both threads tens of us)
+        if bus.wants("imu") and (pose or now - self._t["imu"] >= self.imu_period_s):
             self._t["imu"] = now
-            bus.publish("imu", self.runtime.imu_record())
-            self.stats.sent("imu")
-        # the snapshot's estimate if it is younger than a period (taken at ``fused_hz``): a new one
-        # only if not, so that the stream costs no covariance resolve of its own
-        if now - self._t["pose"] >= self.pose_period_s and self.runtime.recent_estimate(self.pose_period_s):
+            batch.append(("imu", self.runtime.imu_record()))
+        if pose:
             self._t["pose"] = now
-            bus.publish("pose", self.runtime.pose_payload())
-            self.stats.sent("pose")
+            batch.append(("pose", self.runtime.pose_payload()))
+        # the latest frame's detections go with a pose; alone only once a pose period late (no
+        # estimate yet, or no subscriber takes poses)
+        if pose or now - self._t["detections"] >= self.detections_period_s + self.pose_period_s:
+            self._add_detections(now, bus, batch)
+        self._publish(batch)
 
     def on_frame(self, frame: Frame, result: FrameResult) -> None:
-        if not self.runtime.bus.n_subscribers:
+        bus = self.runtime.bus
+        if not bus.n_subscribers:
             return
-        now = time.monotonic()
-        if now - self._t["detections"] >= self.detections_period_s:
-            self._t["detections"] = now
-            self.runtime.bus.publish("detections", self.runtime.detections_event())
-            self.stats.sent("detections")
-        if result.mode == "vision_only" and now - self._t["pose"] >= self.pose_period_s \
-                and self.runtime.recent_estimate(self.pose_period_s):  # no IMU: the pose moves at frames
+        self._new_frame = True
+        if result.mode != "vision_only":
+            return  # published with the next IMU sample's batch (at most one IMU period later)
+        now = time.monotonic()  # no IMU: the pose moves at frames
+        batch: list[tuple[str, dict]] = []
+        if self._pose_due(now, bus):
             self._t["pose"] = now
-            self.runtime.bus.publish("pose", self.runtime.pose_payload())
-            self.stats.sent("pose")
+            batch.append(("pose", self.runtime.pose_payload()))
+        self._add_detections(now, bus, batch)
+        self._publish(batch)
+
+    def _pose_due(self, now: float, bus) -> bool:
+        # the snapshot's estimate if it is younger than a period (taken at ``fused_hz``): a new one
+        # only if not, so that the stream costs no covariance resolve of its own
+        return (now - self._t["pose"] >= self.pose_period_s and bus.wants("pose")
+                and self.runtime.recent_estimate(self.pose_period_s) is not None)
+
+    def _add_detections(self, now: float, bus, batch: list) -> None:
+        if self._new_frame and now - self._t["detections"] >= self.detections_period_s \
+                and bus.wants("detections"):
+            self._t["detections"] = now
+            self._new_frame = False
+            batch.append(("detections", self.runtime.detections_event()))
+
+    def _publish(self, batch: list[tuple[str, dict]]) -> None:
+        if batch:
+            self.runtime.bus.publish_many(batch)
+            for name, _ in batch:
+                self.stats.sent(name)
 
     def health(self) -> dict:
         h = self.stats.to_dict("running")

@@ -323,7 +323,7 @@ class WizardPoller:
 
     def _run(self) -> None:
         bus = self.wizard.runtime.bus
-        sub = bus.subscribe(256)
+        sub = bus.subscribe(256, names={"imu"})  # woken by IMU records only; nothing else built for it
         try:
             while time.monotonic() - self._touched < self.idle_stop_s:
                 item = sub.get(0.5)
