@@ -66,9 +66,12 @@ class SseOutput:
         if pose:
             self._t["pose"] = now
             batch.append(("pose", self.runtime.pose_payload()))
-        # the latest frame's detections go with a pose; alone only once a pose period late (no
-        # estimate yet, or no subscriber takes poses)
-        if pose or now - self._t["detections"] >= self.detections_period_s + self.pose_period_s:
+        # the latest frame's detections go with every other pose (half a pose period early rather
+        # than a whole one late); alone only while no pose goes out (no estimate yet, or no
+        # subscriber takes poses)
+        if pose:
+            self._add_detections(now, bus, batch, early_s=0.5 * self.pose_period_s)
+        elif now - self._t["pose"] >= 2.0 * self.pose_period_s:
             self._add_detections(now, bus, batch)
         self._publish(batch)
 
@@ -93,8 +96,8 @@ class SseOutput:
         return (now - self._t["pose"] >= self.pose_period_s and bus.wants("pose")
                 and self.runtime.recent_estimate(self.pose_period_s) is not None)
 
-    def _add_detections(self, now: float, bus, batch: list) -> None:
-        if self._new_frame and now - self._t["detections"] >= self.detections_period_s \
+    def _add_detections(self, now: float, bus, batch: list, early_s: float = 0.0) -> None:
+        if self._new_frame and now - self._t["detections"] >= self.detections_period_s - early_s \
                 and bus.wants("detections"):
             self._t["detections"] = now
             self._new_frame = False
