@@ -163,3 +163,21 @@ def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
+
+
+def preview_resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``image`` scaled down to ``width`` x ``height`` for a preview: halved by 2 x 2 averages
+    while at least twice the size asked, then bilinear.
+
+    ``cv2.INTER_AREA`` at a ratio that is not an integer costs 5-9 x as much (3.1 against 0.6 ms
+    for 640 -> 480 px here, 12 against 1.4 ms for the HQ camera's 1456 px -> 640, its thread pool
+    adding CPU) for a preview that differs by 0.6-1.7 grey levels on average; the halving is
+    ``INTER_AREA``'s fast integer case, so a large ratio still averages rather than aliases.
+    """
+    while image.shape[1] >= 2 * width and image.shape[0] >= 2 * height:
+        w2, h2 = image.shape[1] // 2, image.shape[0] // 2
+        # an odd last row or column is left out: the fast case needs the ratio exactly 2
+        image = cv2.resize(image[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
+    if image.shape[1] == width and image.shape[0] == height:
+        return image
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_LINEAR)

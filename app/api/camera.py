@@ -6,12 +6,11 @@ import logging
 import threading
 import time
 
-import cv2
 from flask import Blueprint, abort, current_app
 
 from app.api import get_runtime, query_flag, query_number
 from app.openapi import MAX_S, OVERLAY, QUALITY, operation, query_param
-from app.overlay import draw_overlay, encode_jpeg, pose_text
+from app.overlay import draw_overlay, encode_jpeg, pose_text, preview_resize
 from app.streams import jpeg_response, mjpeg_response
 
 log = logging.getLogger(__name__)
@@ -66,7 +65,7 @@ class JpegCache:
                 # A dashboard's panel is a fraction of the sensor's width: encoding at the panel's
                 # size costs a fraction of the full frame's (JPEG and overlay alike).
                 h = max(1, round(image.shape[0] * s))
-                image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+                image = preview_resize(image, w, h)
             if overlay:
                 poses = rt.pose_payload(OVERLAY_POSE_MAX_AGE_S)
                 est = poses.get("fused") or poses.get("tag")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app.overlay import draw_overlay, draw_text
+from app.overlay import draw_overlay, draw_text, preview_resize
 
 
 def _extent(mask: np.ndarray) -> tuple[int, int]:
@@ -47,3 +47,17 @@ def test_a_grey_frame_becomes_bgr_as_cvtcolor_makes_it():
     assert out.shape == (48, 64, 3) and out.dtype == np.uint8
     np.testing.assert_array_equal(out, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
     assert not np.shares_memory(out, grey)
+
+
+def test_a_preview_is_the_size_asked_and_close_to_an_area_average():
+    rng = np.random.default_rng(3)
+    for (h, w), (pw, ph) in [((480, 640), (480, 360)), ((1088, 1456), (640, 478)), ((481, 641), (160, 120)),
+                             ((480, 640), (640, 480))]:
+        img = cv2.GaussianBlur(rng.integers(0, 256, (h, w), dtype=np.uint8), (0, 0), 3)
+        img[::37, :] = 255  # sharp lines: what a plain bilinear decimation would alias
+        out = preview_resize(img, pw, ph)
+        assert out.shape == (ph, pw) and out.dtype == np.uint8
+        ref = cv2.resize(img, (pw, ph), interpolation=cv2.INTER_AREA)
+        assert np.abs(out.astype(int) - ref).mean() < 3.0  # grey levels: the same picture
+    colour = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    assert preview_resize(colour, 200, 150).shape == (150, 200, 3)
