@@ -215,3 +215,29 @@ def test_messages_due_together_go_out_in_one_chunk():
     assert chunk.endswith("\n\n") and chunk.count("\n\n") == 2
     gen.close()
     assert bus.n_subscribers == 0
+
+
+def test_a_held_message_goes_out_with_the_next_due_one(monkeypatch):
+    """A message that may not go out yet neither wakes the stream nor gets a write of its own: it
+    goes out in the chunk of the next message that may."""
+    from app import streams as streams_mod
+
+    monkeypatch.setattr(streams_mod, "IDLE_WAIT_S", 30.0)  # no wake-up by the clock in this test
+    bus = Broadcaster()
+    gen = sse_events(lambda: bus.subscribe(8, {"imu", "pose"}), lambda s: s.close(),
+                     rates_hz={"imu": 10.0, "pose": 1.0}, max_duration_s=60.0)
+    assert next(gen).startswith(b"retry:")
+    bus.publish_many([("pose", {"x": 1.0}), ("imu", {"i": 1})])
+    assert next(gen).decode().count("event:") == 2
+    box: dict = {}
+    th = threading.Thread(target=lambda: box.update(chunk=next(gen).decode()))
+    th.start()
+    time.sleep(0.05)
+    bus.publish("imu", {"i": 2})  # due only 0.09 s after the last: held
+    time.sleep(1.2)  # long past the IMU's period: it still waits for a message that wakes the stream
+    assert th.is_alive()
+    bus.publish("pose", {"x": 2.0})
+    th.join(30.0)
+    chunk = box["chunk"]
+    assert chunk.count("event:") == 2 and '"i":2' in chunk and '"x":2.0' in chunk
+    gen.close()
