@@ -57,6 +57,9 @@ class TagPoseResult:
     alt_reproj_rms_px : float
         For a single tag: the reprojection RMS of IPPE's other solution, px (inf when there is
         none, and for multi-tag solutions).
+    alt_T_world_cam : Pose or None
+        For a single tag: IPPE's other solution (None when there is none, and for multi-tag
+        solutions): a prediction may tell the two apart where the pixels cannot.
     rejected_ids : tuple[int, ...]
         Mapped tags seen but left out as outliers of the joint solution.
     residuals_px : numpy.ndarray (4 n, 2) or None
@@ -71,6 +74,7 @@ class TagPoseResult:
     rejected_ids: tuple[int, ...] = ()
     residuals_px: np.ndarray | None = None
     alt_reproj_rms_px: float = math.inf
+    alt_T_world_cam: Pose | None = None
 
     @property
     def n_tags(self) -> int:
@@ -214,7 +218,7 @@ def estimate_camera_pose(
     if not ids:
         return None
     rejected: list[int] = []
-    ambiguity, alt_rms = 0.0, math.inf
+    ambiguity, alt_rms, alt_pose = 0.0, math.inf, None
     projection = None  # the joint solution's (RMS, Jacobian), when the outlier check made it
     if len(ids) == 1:
         # IPPE-square needs the tag's own frame: solve there, then move to world.
@@ -230,6 +234,8 @@ def estimate_camera_pose(
         if n > 1:
             alt_rms = float(errs[order[1]])
             ambiguity = float(errs[best] / max(alt_rms, 1e-12))
+            alt = Pose(cv2.Rodrigues(rvecs[order[1]])[0], tvecs[order[1]].ravel())
+            alt_pose = (alt @ tag.T_world_tag.inverse()).inverse()
         T_cam_tag = Pose(cv2.Rodrigues(rvecs[best])[0], tvecs[best].ravel())
         T_cam_world = T_cam_tag @ tag.T_world_tag.inverse()
         rvec = cv2.Rodrigues(T_cam_world.R)[0]
@@ -260,4 +266,4 @@ def estimate_camera_pose(
     rms, cov, residuals = _fit(obj, img, rvec, tvec, camera, sigma_px, projection)
     return TagPoseResult(T_world_cam=Pose(R_cw, t_cw).inverse(), tag_ids=ids, reproj_rms_px=rms,
                          cov_cam=cov, ambiguity=ambiguity, rejected_ids=tuple(rejected),
-                         residuals_px=residuals, alt_reproj_rms_px=alt_rms)
+                         residuals_px=residuals, alt_reproj_rms_px=alt_rms, alt_T_world_cam=alt_pose)

@@ -7,10 +7,14 @@ BNO055, an IMU that died). The state is the camera's pose and its rates,
 
 with a 12-dim error state ``[dp, dv, dtheta, dw]`` (``dtheta`` on the right, camera frame, as
 ``fusion.tag_pose.TagPoseResult.cov_cam``; ``w_cam`` the angular rate in the camera frame).
-Between frames the motion is a constant velocity and angular rate driven by white
-acceleration and angular acceleration noise (the "nearly constant velocity" model), so the
-covariance grows honestly while no tag is seen: the position 1-sigma grows as
-``sqrt(q t^3 / 3)`` on top of the velocity's uncertainty. Each frame's tag-only pose (with its
+Between frames the velocity and angular rate are driven by white acceleration and angular
+acceleration noise and decay with the time constant ``motion_tau_s`` (integrated
+Ornstein-Uhlenbeck, Singer's model; ``inf``: the "nearly constant velocity" model), so the
+covariance grows honestly while no tag is seen (the position 1-sigma as ``sqrt(q t^3 / 3)`` at
+first, ``sqrt(q tau^2 t)`` once ``t >> tau``) and the mean does not run off: a diver or a
+vehicle does not keep the velocity it had when the tags went out of view for seconds (at
+constant velocity, a turbid run's camera-only estimate was 2-5 m off after 5 s without a tag,
+where the last tag pose held was 30-60 cm off). Each frame's tag-only pose (with its
 Gauss-Newton covariance, scaled to the configured pixel noise, or to the noise its own residual
 shows when that is larger: real footage is rarely as clean as the simulator's) is one 6-dof
 measurement, gated by its NIS.
@@ -18,7 +22,8 @@ measurement, gated by its NIS.
 References
 ----------
 Bar-Shalom, Li, Kirubarajan, "Estimation with Applications to Tracking and Navigation", 2001,
-sec. 6.2.2 (continuous white-noise acceleration model, its ``Q``); Sola, Deray, Atchuthan, "A
+sec. 6.2.2 (continuous white-noise acceleration model, its ``Q``) and 8.2.3 (Singer's
+exponentially correlated acceleration; here the velocity is the correlated one); Sola, Deray, Atchuthan, "A
 micro Lie theory for state estimation in robotics", 2018 (right perturbations on SO(3)).
 """
 
@@ -54,6 +59,9 @@ class VisionOnlyOptions:
         camera-only runs (tank survey at 30 fps, the hand-held extrinsics wobble at 10 fps) the
         estimate is then as close to the truth as the tag poses (median and 90th percentile) with
         a third of their jitter; at 0.5 it lagged the wobble (90th percentile 3.4x the tags').
+    motion_tau_s : float
+        Time constant of the velocity's and angular rate's decay while nothing measures them, s
+        (``inf``: constant velocity).
     pixel_sigma_px : float
         Tag corner noise (1 sigma) the tag pose covariance is scaled to, px.
     tag_pose_sigma_px : float
@@ -75,6 +83,7 @@ class VisionOnlyOptions:
 
     accel_noise: float = 2.0
     angular_accel_noise: float = 2.0
+    motion_tau_s: float = 0.3
     pixel_sigma_px: float = 0.5
     tag_pose_sigma_px: float = 1.0
     gate_probability: float = 0.9999
@@ -92,6 +101,8 @@ class VisionOnlyOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
+        if not self.motion_tau_s > 0:  # inf: constant velocity
+            raise ValueError(f"motion_tau_s must be > 0, got {self.motion_tau_s!r}")
         if not 0 < self.gate_probability < 1:
             raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability!r}")
         if not 0 <= self.single_tag_alt_probability < 1:
@@ -176,19 +187,37 @@ class VisionUpdate:
                 "estimator": STATE}
 
 
-def _process(dt: float, w_cam: np.ndarray, qa: float, qw: float) -> tuple[np.ndarray, np.ndarray]:
-    """(F, Q) of the error state over ``dt`` s (Bar-Shalom 6.2.2 per axis; attitude on the right)."""
+def _process(dt: float, w_cam: np.ndarray, qa: float, qw: float, tau: float = math.inf
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) of the error state over ``dt`` s: per axis, the position and velocity (attitude and
+    rate alike, attitude on the right) of a velocity that decays with ``tau`` (module docstring;
+    Bar-Shalom 6.2.2 at ``tau = inf``)."""
     eye = np.eye(3)
+    a, g, qpp, qpv, qvv = _decay(dt, tau)
     F = np.eye(DIM)
-    F[P_SL, V_SL] = eye * dt
-    F[TH_SL, TH_SL] = exp_so3(-w_cam * dt)  # R_true = R Exp(dth): dth moves into the new body frame
-    F[TH_SL, W_SL] = eye * dt
+    F[P_SL, V_SL] = eye * g
+    F[V_SL, V_SL] = eye * a
+    F[TH_SL, TH_SL] = exp_so3(-w_cam * g)  # R_true = R Exp(dth): dth moves into the new body frame
+    F[TH_SL, W_SL] = eye * g
+    F[W_SL, W_SL] = eye * a
     Q = np.zeros((DIM, DIM))
-    for (a, b), q in (((P_SL, V_SL), qa), ((TH_SL, W_SL), qw)):
-        Q[a, a] = eye * (q * dt**3 / 3.0)
-        Q[a, b] = Q[b, a] = eye * (q * dt**2 / 2.0)
-        Q[b, b] = eye * (q * dt)
+    for (i, j), q in (((P_SL, V_SL), qa), ((TH_SL, W_SL), qw)):
+        Q[i, i] = eye * (q * qpp)
+        Q[i, j] = Q[j, i] = eye * (q * qpv)
+        Q[j, j] = eye * (q * qvv)
     return F, Q
+
+
+def _decay(dt: float, tau: float) -> tuple[float, float, float, float, float]:
+    """(velocity factor ``a``, position gain per unit velocity ``g``, and the noise's position,
+    cross and velocity variances per unit density) of the integrated Ornstein-Uhlenbeck process
+    over ``dt``; the constant-velocity model's at ``tau = inf``."""
+    if math.isinf(tau):
+        return 1.0, dt, dt**3 / 3.0, dt**2 / 2.0, dt
+    a = math.exp(-dt / tau)
+    g = tau * (1.0 - a)
+    return (a, g, tau**2 * (dt - 2.0 * g + 0.5 * tau * (1.0 - a * a)),
+            0.5 * g * g, 0.5 * tau * (1.0 - a * a))
 
 
 class VisionOnlyEstimator:
@@ -233,16 +262,19 @@ class VisionOnlyEstimator:
         return self._t is not None
 
     # ------------------------------------------------------------------ model
-    def _predicted(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(p, R, P, dt) propagated to ``t_ns`` without storing it."""
+    def _predicted(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(p, v, R, w, P) propagated to ``t_ns`` without storing it."""
         dt = max(0.0, (t_ns - self._t) * 1e-9)
         if dt == 0.0:
-            return self._p, self._R, self._P, 0.0
-        F, Q = _process(dt, self._w, self._qa, self._qw)
-        return self._p + self._v * dt, self._R @ exp_so3(self._w * dt), F @ self._P @ F.T + Q, dt
+            return self._p, self._v, self._R, self._w, self._P
+        tau = self.options.motion_tau_s
+        a, g = _decay(dt, tau)[:2]
+        F, Q = _process(dt, self._w, self._qa, self._qw, tau)
+        return (self._p + self._v * g, self._v * a, self._R @ exp_so3(self._w * g), self._w * a,
+                F @ self._P @ F.T + Q)
 
     def _propagate(self, t_ns: int) -> None:
-        self._p, self._R, self._P, _ = self._predicted(t_ns)
+        self._p, self._v, self._R, self._w, self._P = self._predicted(t_ns)
         self._t = max(self._t, t_ns)
 
     def _good_fix(self, tag_pose) -> bool:
@@ -315,18 +347,27 @@ class VisionOnlyEstimator:
             self._misfit.add(t, tag_pose)
         if tag_pose.n_tags == 1 and tag_pose.ambiguity > o.init_max_ambiguity:
             return VisionUpdate(t, False, "ambiguous_single_tag", 1, estimate=self._estimate(t))
-        T = tag_pose.T_world_cam
-        y = np.concatenate([log_so3(self._R.T @ T.R), T.t - self._p])  # [dtheta, dp], as cov_cam
         H = np.zeros((6, DIM))
         H[:3, TH_SL] = np.eye(3)
         H[3:, P_SL] = np.eye(3)
         Rm = self._measurement_cov(tag_pose)
         S = H @ self._P @ H.T + Rm
         try:
-            S_inv_y = np.linalg.solve(S, y)
+            y, d = self._innovation(tag_pose.T_world_cam, S)
+            alt = tag_pose.alt_T_world_cam
+            if (tag_pose.n_tags == 1 and alt is not None and not tag_pose.resolved(
+                    o.init_max_ambiguity, o.pixel_sigma_px, o.single_tag_alt_probability)):
+                # A lone tag the pixels do not settle: the prediction must. Both of IPPE's poses
+                # within the gate: neither is taken (on a turbid camera-only run the wrong one,
+                # 60-80 cm off, passed the gate of a prediction with a 20-30 cm sigma); only the
+                # other within it: that one is the tag's pose.
+                y_alt, d_alt = self._innovation(alt, S)
+                if d_alt <= self._gate:
+                    if d <= self._gate:
+                        return VisionUpdate(t, False, "ambiguous_single_tag", 1, estimate=self._estimate(t))
+                    y, d = y_alt, d_alt
         except np.linalg.LinAlgError:
             return VisionUpdate(t, False, "singular", tag_pose.n_tags, estimate=self._estimate(t))
-        d = math.sqrt(max(float(y @ S_inv_y), 0.0))
         if d > self._gate:
             self._fails += 1
             if self._fails >= o.divergence_frames and self._good_fix(tag_pose):
@@ -348,6 +389,12 @@ class VisionOnlyEstimator:
         self._last_tag_t = t
         return VisionUpdate(t, True, "ok", tag_pose.n_tags, d, self._gate, estimate=self._estimate(t))
 
+    def _innovation(self, T_world_cam: Pose, S: np.ndarray) -> tuple[np.ndarray, float]:
+        """A pose's innovation ``[dtheta, dp]`` (as ``cov_cam``) from the state, and its
+        Mahalanobis distance under ``S``."""
+        y = np.concatenate([log_so3(self._R.T @ T_world_cam.R), T_world_cam.t - self._p])
+        return y, math.sqrt(max(float(y @ np.linalg.solve(S, y)), 0.0))
+
     # ------------------------------------------------------------------ outputs
     def _state_name(self, t: int, P: np.ndarray | None = None) -> str:
         P = self._P if P is None else P
@@ -357,13 +404,13 @@ class VisionOnlyEstimator:
         return STATE  # DESIGN.md's state without an IMU; seconds_since_tag tells a coast apart
 
     def _estimate(self, t: int) -> VisionEstimate:
-        p, R, P, _ = self._predicted(t)
+        p, v, R, w, P = self._predicted(t)
         T_world_cam = Pose(R, p)
         d = np.clip(np.diag(P), 0.0, None)
         since = (t - self._last_tag_t) * 1e-9 if self._last_tag_t is not None else math.inf
         return VisionEstimate(
             t_ns=int(t), T_world_cam=T_world_cam, T_world_imu=T_world_cam @ self._T_cam_imu,
-            v_world=self._v.copy(), w_cam=self._w.copy(), P=P.copy(), sigma_position_m=np.sqrt(d[P_SL]),
+            v_world=v.copy(), w_cam=w.copy(), P=P.copy(), sigma_position_m=np.sqrt(d[P_SL]),
             sigma_attitude_rad=np.sqrt(d[TH_SL]), state=self._state_name(t, P), seconds_since_tag=since,
             reset_count=self._reinit_count + 1)
 
@@ -382,7 +429,7 @@ class VisionOnlyEstimator:
         the tracking detector searches (as ``PoseFilter.predict_camera``); None when not following."""
         if self._t is None or self._restart is not None or t_ns < self._t:
             return None
-        p, R, P, _ = self._predicted(int(t_ns))
+        p, _, R, _, P = self._predicted(int(t_ns))
         d = np.diagonal(P)
         return Pose(R, p), math.sqrt(max(d[0], d[1], d[2], 0.0)), math.sqrt(max(d[6], d[7], d[8], 0.0))
 

@@ -55,8 +55,10 @@ def test_follows_the_motion_smoother_than_the_tag_poses_with_honest_covariance()
 
 
 def test_covariance_grows_without_tags_and_tracks_again():
+    """At constant velocity (``motion_tau_s`` inf) the 1-sigma grows as ``sqrt(q t^3 / 3)``."""
     rng = np.random.default_rng(4)
-    est = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5))
+    est = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5,
+                                               motion_tau_s=math.inf))
     for k in range(60):
         est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
     sig = [est.estimate().sigma_position_m.max()]
@@ -124,3 +126,42 @@ def test_a_pose_with_a_large_residual_counts_for_less():
     # its corners miss by 6 px RMS: the residual says the noise is ~5x the nominal 1 px
     up = blurred.add_frame(60 * DT_NS, TagPoseResult(off, (0, 1), 6.0, cov))
     assert up.accepted
+
+
+def test_without_tags_the_velocity_decays_and_the_covariance_grows_as_the_decaying_model_says():
+    """With ``motion_tau_s``, an outage's estimate stops where the velocity would have taken it in
+    about one time constant, instead of running on at the last velocity; its covariance grows as
+    the integrated Ornstein-Uhlenbeck process does (checked against the exact discretisation of
+    the continuous model, scipy's matrix exponential, Van Loan's method)."""
+    from scipy.linalg import expm
+
+    tau, q = 0.3, 0.5**2
+    rng = np.random.default_rng(4)
+    est = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5, motion_tau_s=tau))
+    for k in range(60):
+        est.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
+    e0 = est.estimate()
+    P0 = e0.P[[0, 3]][:, [0, 3]]  # x position and velocity
+    up = est.add_frame(120 * DT_NS, None)  # 2 s without tags
+    e = up.estimate
+    # the mean: p + v tau (1 - exp(-t / tau)), the velocity v exp(-t / tau)
+    t = (120 - 59) * DT_NS * 1e-9  # from the last frame with tags
+    a = math.exp(-t / tau)
+    assert e.T_world_cam.t[0] == pytest.approx(e0.T_world_cam.t[0] + e0.v_world[0] * tau * (1 - a), abs=1e-9)
+    assert e.v_world[0] == pytest.approx(e0.v_world[0] * a, abs=1e-12)
+    assert abs(e.T_world_cam.t[0] - e0.T_world_cam.t[0]) < 0.35 * tau  # the truth's 0.3 m/s, for tau
+    # the covariance: F P F^T + Q of the continuous model d[p, v] = [v, -v / tau] dt + [0, sqrt(q)] dW
+    A = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+    M = np.zeros((4, 4))
+    M[:2, :2], M[:2, 2:], M[2:, 2:] = -A, np.diag([0.0, q]), A.T
+    E = expm(M * t)
+    F = E[2:, 2:].T
+    Q = F @ E[:2, 2:]
+    assert e.P[[0, 3]][:, [0, 3]] == pytest.approx(F @ P0 @ F.T + Q, rel=1e-6, abs=1e-12)
+    # a constant-velocity model runs on by v t (0.3 m/s for 2 s)
+    cv = VisionOnlyEstimator(options=_options(accel_noise=0.5, angular_accel_noise=0.5,
+                                              motion_tau_s=math.inf))
+    rng = np.random.default_rng(4)
+    for k in range(60):
+        cv.add_frame(k * DT_NS, _measure(_truth(k * DT_NS * 1e-9), rng))
+    assert cv.add_frame(120 * DT_NS, None).estimate.T_world_cam.t[0] - e0.T_world_cam.t[0] > 0.4
