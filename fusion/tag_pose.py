@@ -89,7 +89,7 @@ class TagPoseResult:
         The ratio alone is not enough: on the simulated turbid recordings about 10 % of the single
         tags with a ratio below 0.3 chose the wrong solution (20 cm to 2.5 m off), nearly all of
         them far tags whose two solutions both fit within 0.3 px; with the other solution at
-        least 0.4 px off, 1-2 of 180-470 a recording were."""
+        least 0.4 px off, 0-1 of 180-470 a recording were."""
         if self.n_tags != 1:
             return self.n_tags > 1
         if self.ambiguity > max_ambiguity:
