@@ -597,9 +597,9 @@ class Runtime:
         if imu and min(imu["calib"].values()) < 2:
             warnings.append("IMU not fully calibrated (levels below 2)")
         if estimator is not None and estimator.get("mode") == "vision_only":
-            warnings.append("no IMU: vision-only (tag poses with a constant-velocity model)" if
+            warnings.append("no IMU: vision-only (tag poses with a motion model)" if
                             estimator.get("imu") == "none" else
-                            "IMU silent: vision-only (tag poses with a constant-velocity model)")
+                            "IMU silent: vision-only (tag poses with a motion model)")
         if no_tag_s is not None and no_tag_s > 5:
             warnings.append(f"no tags seen for {no_tag_s:.0f} s")
         tags = _safe(self._pipeline.tag_residuals.status)

@@ -1,4 +1,4 @@
-"""Camera-only pose estimation: a constant-velocity Kalman filter over the tag-only camera poses.
+"""Camera-only pose estimation: a Kalman filter over the tag-only camera poses.
 
 Used instead of the EKF when there is no IMU (a recording without ``/imu``, a rig without a
 BNO055, an IMU that died). The state is the camera's pose and its rates,
@@ -61,7 +61,9 @@ class VisionOnlyOptions:
         a third of their jitter; at 0.5 it lagged the wobble (90th percentile 3.4x the tags').
     motion_tau_s : float
         Time constant of the velocity's and angular rate's decay while nothing measures them, s
-        (``inf``: constant velocity).
+        (``inf``: constant velocity). 0.3: on a camera-only ``turbid_wall`` run (seed 21) 69 cm
+        RMSE, NEES 1.65, against 74 cm, 2.97 at 1 s and 132 cm at constant velocity; the tank
+        survey and the 10 fps wobble are the same at all three.
     pixel_sigma_px : float
         Tag corner noise (1 sigma) the tag pose covariance is scaled to, px.
     tag_pose_sigma_px : float
@@ -73,6 +75,8 @@ class VisionOnlyOptions:
         and a reprojection RMS below ``init_max_reproj_px``, whose other IPPE solution misfits
         beyond ``single_tag_alt_probability`` of the pixel noise (``TagPoseResult.resolved``).
     single_tag_alt_probability : float
+        The probability above; a lone tag it does not settle updates the state only when the
+        prediction tells IPPE's two poses apart.
     init_sigma_velocity, init_sigma_rate : float
         1-sigma of the unknown velocity (m/s) and angular rate (rad/s) at the start.
     divergence_frames : int
@@ -221,7 +225,7 @@ def _decay(dt: float, tau: float) -> tuple[float, float, float, float, float]:
 
 
 class VisionOnlyEstimator:
-    """Constant-velocity filter of ``T_world_cam`` over tag poses (see the module docstring).
+    """Kalman filter of ``T_world_cam`` over tag poses (see the module docstring).
 
     Parameters
     ----------

@@ -89,7 +89,7 @@ def run(args) -> int:
         options = replace(options, family=None)
     if rig.recording.count(TOPIC_IMU) == 0:
         log.warning("%s has no /imu: it runs without an IMU, vision-only (tag poses with a "
-                    "constant-velocity model)", args.file)
+                    "motion model)", args.file)
     try:
         # the outputs of a headless run: the TUM files (blocking: a replay loses no line)
         outputs = [TumOutput(args.out_tum, blocking=True)] if args.out_tum else []
