@@ -64,9 +64,6 @@ class Subscription:
         # message wakes the consumer.
         self.hold_until: dict[str, float] | None = None
 
-    def put(self, item: tuple[str, dict]) -> None:
-        self.put_many((item,))
-
     def put_many(self, items) -> None:
         """Queue ``items`` (those of the names it takes) with at most one wake-up of the consumer:
         messages published together are read together."""
@@ -167,13 +164,7 @@ class Broadcaster:
             return len(self._subs)
 
     def publish(self, name: str, payload: dict) -> None:
-        with self._lock:
-            subs = list(self._subs)
-        if not subs:
-            return
-        message = payload if payload is None or isinstance(payload, Message) else Message(payload)
-        for s in subs:
-            s.put((name, message))
+        self.publish_many(((name, payload),))
 
     def publish_many(self, items: Sequence[tuple[str, dict]]) -> None:
         """Publish ``(name, payload)`` pairs together: each subscriber is woken once for all."""

@@ -10,6 +10,10 @@ import numpy as np
 
 from calibration_store.schema import TagMap
 
+# Each corner's neighbour along the quad, TL -> TR -> BR -> BL -> TL (``np.roll(corners, -1)``'s
+# order as an index: one fancy index instead of a roll's copies, where the edges are wanted a frame)
+NEXT_CORNER = np.array([1, 2, 3, 0])
+
 
 def tag_geometry(tagmap: TagMap) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """id -> (corners (4, 3) TL, TR, BR, BL in world, the face normal repeated (4, 3)); read-only."""

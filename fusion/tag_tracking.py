@@ -40,8 +40,7 @@ import numpy as np
 from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose
 from fusion.detect import Detection, DetectorOptions, TagDetector
-
-_NEXT_CORNER = np.array([1, 2, 3, 0])  # TL->TR->BR->BL->TL: np.roll(uv, -1, axis=1)'s order
+from fusion.tag_geometry import NEXT_CORNER
 
 
 @dataclass(frozen=True)
@@ -305,7 +304,7 @@ class TrackingDetector:
         if not inside.any():
             return [], [], []
         ids, lo, hi, depth, uv = ids[inside], lo[inside], hi[inside], depth[inside], uv[inside]
-        edge = uv - uv[:, _NEXT_CORNER]
+        edge = uv - uv[:, NEXT_CORNER]
         sides = np.sqrt((edge * edge).sum(axis=2)).min(axis=1)
         f = float(max(self.camera.K[0, 0], self.camera.K[1, 1]))
         sigma_px = f * (sigma_attitude_rad + sigma_position_m / depth)

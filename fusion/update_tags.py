@@ -27,13 +27,12 @@ from calibration_store.schema import CameraCalibration, TagMap
 from core.geometry import Pose, log_so3, skew
 from fusion.ekf import INFO_FORM_MIN_ROWS, chi2_gate, ekf_update
 from fusion.state import DIM, P_SL, TH_SL, NominalState, difference, inject, reset_covariance
-from fusion.tag_geometry import tag_geometry, tag_map_sigmas
+from fusion.tag_geometry import NEXT_CORNER, tag_geometry, tag_map_sigmas
 
 log = logging.getLogger(__name__)
 
 _ZERO3 = np.zeros(3)
 _ZERO6 = np.zeros(6)
-_NEXT_CORNER = [1, 2, 3, 0]  # each corner's neighbour along the quad (np.roll by -1)
 
 
 @dataclass(frozen=True)
@@ -161,7 +160,7 @@ def tag_noise_blocks(obs: CornerObservations, H: np.ndarray, sig: np.ndarray,
     j = -np.einsum("tcij,tcj->tci", Hp, dX).reshape(n_t, 8)
     img = obs.img_px.reshape(n_t, 4, 2)
     # mean edge length, px (np.linalg.norm and np.mean's numbers: sqrt of the summed squares, sum / 4)
-    edge_vec = img[:, _NEXT_CORNER] - img
+    edge_vec = img[:, NEXT_CORNER] - img
     side = np.sqrt((edge_vec * edge_vec).sum(axis=2)).sum(axis=1) / 4
     margin = obs.margin if obs.margin is not None and len(obs.margin) == n_t else np.full(n_t, np.inf)
     edge = noise.edge_px * noise.edge_margin_ref / np.maximum(margin, 5.0)
