@@ -40,7 +40,7 @@ class HistoryEntry:
     t_ns : int                      IMU clock, ns
     accel, gyro : numpy.ndarray (3,)  readings at ``t_ns`` (interpolated at a frame's point)
     x : NominalState or None        nominal state (None before initialisation)
-    P : numpy.ndarray (24, 24) or None  error-state covariance, computed when first read
+    P : numpy.ndarray (DIM, DIM) or None  error-state covariance, computed when first read
     q_att : numpy.ndarray (4,) or None  a BNO055 attitude applied here
     frame : tuple or None           (observations, tag_pose) applied here
     imu : bool                      a real IMU sample (False: a point made at a frame's time)

@@ -18,7 +18,19 @@ from fusion.ekf import chi2_gate, ekf_update
 from fusion.filter_history import HistoryEntry
 from fusion.filter_types import FrameUpdate
 from fusion.propagate import readings_at
-from fusion.state import BA_SL, BG_SL, DIM, KA_SL, P_SL, TH_SL, V_SL, NominalState, inject, reset_covariance
+from fusion.state import (
+    BA_SL,
+    BG_SL,
+    DIM,
+    KA_SL,
+    KG_SL,
+    P_SL,
+    TH_SL,
+    V_SL,
+    NominalState,
+    inject,
+    reset_covariance,
+)
 
 log = logging.getLogger(__name__)
 
@@ -52,11 +64,12 @@ class InitialisationMixin:
         # keep what was learnt of the biases, unless the old state had run away
         sane = (old is not None and old.is_finite() and np.all(np.abs(old.gyro_bias) < 0.1)
                 and np.all(np.abs(old.accel_bias) < 1.0))
-        sane = sane and bool(np.all(np.abs(old.accel_gain) < 0.1))
+        sane = sane and bool(np.all(np.abs(old.accel_gain) < 0.1) and np.all(np.abs(old.gyro_gain) < 0.1))
         gb = old.gyro_bias if sane else None
         ab = old.accel_bias if sane else None
         ka = old.accel_gain if sane else None
-        x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka)
+        kg = old.gyro_gain if sane else None
+        x = NominalState.from_pose(T_world_imu, gyro_bias=gb, accel_bias=ab, accel_gain=ka, gyro_gain=kg)
         P = self._initial_covariance(x, tag_pose, widen)
         # a fix whose tags miss each other carries the map error it implies (``fix_map_cov``): the
         # window may have no verdict yet, and a clustered fix 13 cm off leaves only about 1 px
@@ -137,6 +150,7 @@ class InitialisationMixin:
         P[BG_SL, BG_SL] = np.eye(3) * o.noise.gyro_bias_prior**2
         P[BA_SL, BA_SL] = np.eye(3) * o.noise.accel_bias_prior**2
         P[KA_SL, KA_SL] = np.eye(9) * o.noise.accel_gain_prior**2
+        P[KG_SL, KG_SL] = np.eye(9) * o.noise.gyro_gain_prior**2
         return 0.5 * (P + P.T)
 
     def _gravity_align(self, x: NominalState, P: np.ndarray, k: int) -> tuple[NominalState, np.ndarray]:

@@ -54,7 +54,7 @@ class FilterStatusMixin:
             P=e.P.copy(), sigma_position_m=np.sqrt(d[P_SL]), sigma_attitude_rad=np.sqrt(d[TH_SL]),
             state=self._state_name(e), seconds_since_tag=self._seconds_since_tag(e.t_ns),
             reset_count=self._reinit_count + (1 if self._initialized else 0),
-            accel_gain=e.x.accel_gain.copy(),
+            accel_gain=e.x.accel_gain.copy(), gyro_gain=e.x.gyro_gain.copy(),
         )
 
 

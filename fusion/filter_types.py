@@ -16,7 +16,7 @@ from core.geometry import Pose
 from fusion.consistency import ConsistencyOptions
 from fusion.map_misfit import MapMisfitOptions
 from fusion.noise import ImuNoise
-from fusion.state import BA_SL, BG_SL, KA_SL, V_SL, estimate_document
+from fusion.state import BA_SL, BG_SL, KA_SL, KG_SL, V_SL, estimate_document
 
 log = logging.getLogger(__name__)
 
@@ -193,13 +193,14 @@ class FusedEstimate:
     v_world : numpy.ndarray (3,)     m/s
     gyro_bias : numpy.ndarray (3,)   rad/s, imu frame
     accel_bias : numpy.ndarray (3,)  m/s^2, imu frame
-    P : numpy.ndarray (24, 24)       error-state covariance [dp, dv, dtheta (imu), dbg, dba, dK]
+    P : numpy.ndarray (33, 33)       error-state covariance [dp, dv, dtheta (imu), dbg, dba, dK, dG]
     sigma_position_m : numpy.ndarray (3,)     1-sigma of the IMU position, world axes
     sigma_attitude_rad : numpy.ndarray (3,)   1-sigma of the attitude error, imu axes
     state : str                      one of ``STATES``
     seconds_since_tag : float or None  since the last accepted tag update (None: none yet)
     reset_count : int                (re)initialisations so far (1 after the first fix)
     accel_gain : numpy.ndarray (3, 3) or None  the accelerometer's sensitivity correction ``K``
+    gyro_gain : numpy.ndarray (3, 3) or None   the gyroscope's sensitivity correction ``G``
     """
 
     t_ns: int
@@ -215,6 +216,7 @@ class FusedEstimate:
     seconds_since_tag: float | None = None
     reset_count: int = 0
     accel_gain: np.ndarray | None = None
+    gyro_gain: np.ndarray | None = None
 
     @property
     def sigma_velocity_mps(self) -> np.ndarray:
@@ -231,6 +233,9 @@ class FusedEstimate:
         if self.accel_gain is not None:
             d["accel_gain"] = [float(a) for a in np.ravel(self.accel_gain)]
             d["sigma"]["accel_gain"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[KA_SL], 0, None))]
+        if self.gyro_gain is not None:
+            d["gyro_gain"] = [float(a) for a in np.ravel(self.gyro_gain)]
+            d["sigma"]["gyro_gain"] = [float(a) for a in np.sqrt(np.clip(np.diag(self.P)[KG_SL], 0, None))]
         return d
 
 

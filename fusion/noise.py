@@ -56,6 +56,9 @@ class ImuNoise:
         at zero (the gain states are then inert).
     accel_gain_random_walk : float
         Their random walk, 1/sqrt(s) (sensitivity drifts with temperature).
+    gyro_gain_prior, gyro_gain_random_walk : float
+        The same for the gyroscope's sensitivity correction ``G`` (its errors tilt the attitude by
+        a fraction of every turn, and a tilt turns gravity into acceleration while coasting).
 
     References
     ----------
@@ -73,16 +76,18 @@ class ImuNoise:
     accel_bias_prior: float = 0.05  # m/s^2
     gyro_bias_prior: float = 0.2 * _DEG  # rad/s
     gravity: float = _G  # m/s^2
-    gyro_scale_noise: float = 0.01  # (rad/s/sqrt(Hz)) / (rad/s)
+    gyro_scale_noise: float = 0.003  # (rad/s/sqrt(Hz)) / (rad/s)
     accel_scale_noise: float = 0.01  # (m/s^2/sqrt(Hz)) / (m/s^2)
     accel_turn_walk: float = 0.0  # (m/s^2 / sqrt(rad)) / (m/s^2)
     accel_gain_prior: float = 0.015
     accel_gain_random_walk: float = 1e-4  # 1/sqrt(s)
+    gyro_gain_prior: float = 0.015
+    gyro_gain_random_walk: float = 1e-4  # 1/sqrt(s)
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
             zero_ok = name in ("gyro_scale_noise", "accel_scale_noise", "accel_turn_walk", "accel_gain_prior",
-                               "accel_gain_random_walk")
+                               "accel_gain_random_walk", "gyro_gain_prior", "gyro_gain_random_walk")
             if not (isinstance(value, int | float) and math.isfinite(value) and (value > 0 or
                                                                                (zero_ok and value == 0))):
                 raise ValueError(f"ImuNoise.{name} must be a finite number > 0, got {value!r}")

@@ -18,7 +18,7 @@ import numpy as np
 
 from core.geometry import exp_so3_rows, quat_to_rotmat_rows, skew
 from fusion.noise import ImuNoise
-from fusion.state import BA_SL, BG_SL, DIM, KA_SL, TH_SL, V_SL, NominalState
+from fusion.state import BA_SL, BG_SL, DIM, KA_SL, KG_SL, TH_SL, V_SL, NominalState
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ def propagate(
     Parameters
     ----------
     x : NominalState
-    P : numpy.ndarray (24, 24)
+    P : numpy.ndarray (DIM, DIM)
     accel : numpy.ndarray (3,)
         Specific force over the interval, imu frame, m/s^2 (+g on the up axis at rest).
     gyro : numpy.ndarray (3,)
@@ -50,7 +50,7 @@ def propagate(
 
     Returns
     -------
-    (NominalState, numpy.ndarray (24, 24))
+    (NominalState, numpy.ndarray (DIM, DIM))
 
     References
     ----------
@@ -74,28 +74,34 @@ def nominal_step(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: float
 def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise: ImuNoise) -> np.ndarray:
     """The covariance half of ``propagate``: ``F P F^T + Q dt`` for the step from ``x`` whose
     kinematics ``nominal_step`` returned (the same numbers as ``propagate``'s, bit for bit)."""
-    R_f, E_f, R_mid_f, a_f, w_f, u_f, f_world = kin
+    R_f, E_f, R_mid_f, a_f, w_f, u_f, f_world, s_f = kin
     R, E_half, R_mid = (np.array(m).reshape(3, 3) for m in (R_f, E_f, R_mid_f))
     a_imu, u = np.array(a_f), np.array(u_f)
     h = 0.5 * dt
     c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
+    IG = _I3 + x.gyro_gain  # w = (I + G) (gyro - bg): d w / d bg = -(I + G)
+    SG = np.zeros((3, 9))  # d w / d vec(G), G row-major: the reading less the bias in each row
+    SG[0, 0:3] = SG[1, 3:6] = SG[2, 6:9] = s_f
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
     RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
-    # Rows p and v against the columns theta, bg, ba, K in one product each (the same numbers as
-    # block by block): p: -c RA_th, 0, -c RG, c RU; v: -dt RA_th, c RA, -dt RG, dt RU.
-    M = np.concatenate((RA_th, RA, RG, RU), axis=1)
+    # Rows p and v against the columns theta, bg, ba, K, G in one product each (the same numbers as
+    # block by block): p: -c RA_th, 0, -c RG, c RU, 0; v: -dt RA_th, c RA IG, -dt RG, dt RU, -c RA SG.
+    M = np.concatenate((RA_th, RA @ IG, RG, RU, RA @ SG), axis=1)
     F = _F_TEMPLATE.copy()
-    F[0:6, 6:24] = (M[None] * _row_coefficients(dt, c)).reshape(6, 18)
+    F[0:6, 6:DIM] = (M[None] * _row_coefficients(dt, c)).reshape(6, DIM - 6)
     F[0:3, 9:12] = 0.0  # position does not see the gyro bias within a step
+    F[0:3, KG_SL] = 0.0  # nor the gyro's gain
     F[0, 3] = F[1, 4] = F[2, 5] = dt
     F[TH_SL, TH_SL] = (E_half @ E_half).T  # exp(w dt)^T
     wx, wy, wz = w_f
     # -(right Jacobian, first order) dt = ([w]x dt/2 - I) dt, element by element
-    F[TH_SL, BG_SL] = ((-dt, (-wz * h) * dt, (wy * h) * dt),
-                       ((wz * h) * dt, -dt, (-wx * h) * dt),
-                       ((-wy * h) * dt, (wx * h) * dt, -dt))
+    J = np.array(((-dt, (-wz * h) * dt, (wy * h) * dt),
+                  ((wz * h) * dt, -dt, (-wx * h) * dt),
+                  ((-wy * h) * dt, (wx * h) * dt, -dt)))
+    F[TH_SL, BG_SL] = J @ IG
+    F[TH_SL, KG_SL] = -J @ SG
     P_new = F @ P @ F.T
     P_new = (P_new + P_new.T) * 0.5
     diag = P_new.ravel()[::DIM + 1]
@@ -132,9 +138,10 @@ def propagate_nominal(x: NominalState, accel: np.ndarray, gyro: np.ndarray, dt: 
 
 
 def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
-    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world):
+    """Nominal step (Sola 2017, eq. 260) -> (x_new, R, E_half, R_mid, a_imu, w_imu, u, f_world, s_g):
     the state, and the intermediates the Jacobian reuses as tuples of floats (matrices row-major;
-    ``u``: the reading less the bias, before the gain; ``f_world``: ``R_mid a_imu``). All on Python
+    ``u`` and ``s_g``: the accelerometer's and the gyroscope's readings less their biases, before
+    the gains; ``f_world``: ``R_mid a_imu``). All on Python
     floats: numpy's overhead on 3-vectors costs more than the arithmetic, and a step's
     covariance, which needs arrays, is computed for a fraction of the steps."""
     mx, my, mz = np.asarray(accel, float).tolist()
@@ -146,7 +153,11 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     a2 = uz + (k20 * ux + k21 * uy + k22 * uz)
     gx, gy, gz = np.asarray(gyro, float).tolist()
     cx, cy, cz = x.gyro_bias.tolist()
-    wx, wy, wz = gx - cx, gy - cy, gz - cz
+    sx, sy, sz = gx - cx, gy - cy, gz - cz
+    g00, g01, g02, g10, g11, g12, g20, g21, g22 = x.gyro_gain.ravel().tolist()
+    wx = sx + (g00 * sx + g01 * sy + g02 * sz)
+    wy = sy + (g10 * sx + g11 * sy + g12 * sz)
+    wz = sz + (g20 * sx + g21 * sy + g22 * sz)
     R = quat_to_rotmat_rows(x.q_world_imu_wxyz)  # R_world_imu's numbers, without the array
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     # Rotate the specific force with the mid-interval attitude: with R at the start, a 0.1 rad/s
@@ -174,7 +185,7 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     p = np.array([px + vx * dt + c * ax, py + vy * dt + c * ay, pz + vz * dt + c * az])
     v = np.array([vx + ax * dt, vy + ay * dt, vz + az * dt])
     R_mid = (m00, m01, m02, m10, m11, m12, m20, m21, m22)
-    a_imu, w_imu, u = (a0, a1, a2), (wx, wy, wz), (ux, uy, uz)
+    a_imu, w_imu, u, s_g = (a0, a1, a2), (wx, wy, wz), (ux, uy, uz), (sx, sy, sz)
 
     # q * exp(w dt): the half-angle quaternion of the whole step, normalised, w >= 0.
     rx, ry, rz = wx * dt, wy * dt, wz * dt
@@ -195,24 +206,24 @@ def _kinematics(x: NominalState, accel, gyro, dt: float, gravity: float):
     n = -n if nw < 0 else n
     n = n if n != 0.0 else math.nan
     q = np.array([nw / n, nx / n, ny / n, nz / n])
-    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain)
-    return x_new, R, E, R_mid, a_imu, w_imu, u, f_world
+    x_new = NominalState(p, v, q, x.gyro_bias, x.accel_bias, x.accel_gain, x.gyro_gain)
+    return x_new, R, E, R_mid, a_imu, w_imu, u, f_world, s_g
 
 
 @lru_cache(maxsize=64)  # most steps have the same dt (read-only arrays: shared between calls)
 def _row_coefficients(dt: float, c: float) -> np.ndarray:
-    """(2, 1, 18): the factors of ``covariance_step``'s p and v rows (bg's p factor is set to zero
-    apart: 0 * x would be -0.0 for a negative x)."""
-    k = np.empty((2, 1, 18))
-    k[0, 0] = [-c] * 3 + [0.0] * 3 + [-c] * 3 + [c] * 9
-    k[1, 0] = [-dt] * 3 + [c] * 3 + [-dt] * 3 + [dt] * 9
+    """(2, 1, 27): the factors of ``covariance_step``'s p and v rows (bg's and G's p factors are set
+    to zero apart: 0 * x would be -0.0 for a negative x)."""
+    k = np.empty((2, 1, DIM - 6))
+    k[0, 0] = [-c] * 3 + [0.0] * 3 + [-c] * 3 + [c] * 9 + [0.0] * 9
+    k[1, 0] = [-dt] * 3 + [c] * 3 + [-dt] * 3 + [dt] * 9 + [-c] * 9
     k.flags.writeable = False
     return k
 
 
 def _noise_diagonal(noise: ImuNoise) -> np.ndarray:
-    """Diagonal (24,) of the continuous-time process noise: white noise on v and theta, random walks
-    on the biases and the accelerometer's gain (the same for every step, so kept on the noise object)."""
+    """Diagonal (DIM,) of the continuous-time process noise: white noise on v and theta, random walks
+    on the biases and the sensors' gains (the same for every step, so kept on the noise object)."""
     d = noise.__dict__.get("_diag")
     if d is None:
         d = np.zeros(DIM)
@@ -221,5 +232,6 @@ def _noise_diagonal(noise: ImuNoise) -> np.ndarray:
         d[BG_SL] = noise.gyro_bias_random_walk**2
         d[BA_SL] = noise.accel_bias_random_walk**2
         d[KA_SL] = noise.accel_gain_random_walk**2 if noise.accel_gain_prior > 0 else 0.0
+        d[KG_SL] = noise.gyro_gain_random_walk**2 if noise.gyro_gain_prior > 0 else 0.0
         object.__setattr__(noise, "_diag", d)  # ImuNoise is frozen; this is a cache, not a field
     return d

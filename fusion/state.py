@@ -1,4 +1,4 @@
-"""The error-state EKF's nominal state, its 24-dim error-state layout and the injection/reset steps."""
+"""The error-state EKF's nominal state, its 33-dim error-state layout and the injection/reset steps."""
 
 from __future__ import annotations
 
@@ -12,16 +12,18 @@ from core.geometry import Pose, exp_so3, log_so3, quat_mul, quat_normalize, quat
 
 log = logging.getLogger(__name__)
 
-# Error-state layout (Sola 2017, eq. 256): [dp, dv, dtheta, dbg, dba, dK], all in world except
-# dtheta (right/local perturbation of R_world_imu, imu frame, rad) and dK, the accelerometer's
-# sensitivity correction (row-major 3 x 3, imu frame, dimensionless).
+# Error-state layout (Sola 2017, eq. 256): [dp, dv, dtheta, dbg, dba, dK, dG], all in world except
+# dtheta (right/local perturbation of R_world_imu, imu frame, rad) and dK and dG, the
+# accelerometer's and the gyroscope's sensitivity corrections (row-major 3 x 3, imu frame,
+# dimensionless).
 P_SL = slice(0, 3)  # position error, world, m
 V_SL = slice(3, 6)  # velocity error, world, m/s
 TH_SL = slice(6, 9)  # attitude error, imu frame, rad
 BG_SL = slice(9, 12)  # gyro bias error, rad/s
 BA_SL = slice(12, 15)  # accel bias error, m/s^2
 KA_SL = slice(15, 24)  # accel sensitivity error, row-major 3 x 3
-DIM = 24
+KG_SL = slice(24, 33)  # gyro sensitivity error, row-major 3 x 3
+DIM = 33
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,12 @@ class NominalState:
         ``f = (I + K) (accel_measured - accel_bias)``. A BNO055's scale-factor and cross-axis
         errors (datasheet: of the order of 1 %) turn gravity into a bias that changes with every
         turn, which the bias states alone cannot follow.
+    gyro_gain : numpy.ndarray (3, 3)
+        Gyroscope sensitivity correction ``G``, imu frame: the angular rate is
+        ``omega = (I + G) (gyro_measured - gyro_bias)``. Its 1 % errors tilt the attitude by 1 %
+        of every turn, which tilts gravity into the acceleration of an outage (measured on a
+        datasheet BNO055's turbid wall run: with the gyroscope's errors removed from the
+        simulator, a 3.7 s outage's RMSE went from 0.41 to 0.26 of a held tag pose's).
     """
 
     p_world_imu: np.ndarray
@@ -53,6 +61,7 @@ class NominalState:
     gyro_bias: np.ndarray
     accel_bias: np.ndarray
     accel_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    gyro_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     @property
     def R_world_imu(self) -> np.ndarray:
@@ -73,11 +82,12 @@ class NominalState:
     def is_finite(self) -> bool:
         # A sum is finite only if every term is (checked for every frame: one reduction, not five).
         return math.isfinite(self.p_world_imu.sum() + self.v_world.sum() + self.q_world_imu_wxyz.sum()
-                             + self.gyro_bias.sum() + self.accel_bias.sum() + self.accel_gain.sum())
+                             + self.gyro_bias.sum() + self.accel_bias.sum() + self.accel_gain.sum()
+                             + self.gyro_gain.sum())
 
     @staticmethod
     def from_pose(T_world_imu: Pose, v_world=None, gyro_bias=None, accel_bias=None,
-                  accel_gain=None) -> NominalState:
+                  accel_gain=None, gyro_gain=None) -> NominalState:
         z = np.zeros(3)
         return NominalState(
             np.asarray(T_world_imu.t, float).copy(),
@@ -86,11 +96,12 @@ class NominalState:
             z.copy() if gyro_bias is None else np.asarray(gyro_bias, float).copy(),
             z.copy() if accel_bias is None else np.asarray(accel_bias, float).copy(),
             np.zeros((3, 3)) if accel_gain is None else np.asarray(accel_gain, float).reshape(3, 3).copy(),
+            np.zeros((3, 3)) if gyro_gain is None else np.asarray(gyro_gain, float).reshape(3, 3).copy(),
         )
 
 
 def inject(x: NominalState, dx: np.ndarray) -> NominalState:
-    """Add an error-state correction ``dx`` (24,) to the nominal state (Sola 2017, eq. 282)."""
+    """Add an error-state correction ``dx`` (DIM,) to the nominal state (Sola 2017, eq. 282)."""
     th = dx[TH_SL]
     theta = math.sqrt(th.dot(th))  # np.linalg.norm's number
     if theta > 1e-6:
@@ -105,11 +116,12 @@ def inject(x: NominalState, dx: np.ndarray) -> NominalState:
         x.gyro_bias + dx[BG_SL],
         x.accel_bias + dx[BA_SL],
         x.accel_gain + dx[KA_SL].reshape(3, 3),
+        x.gyro_gain + dx[KG_SL].reshape(3, 3),
     )
 
 
 def difference(x: NominalState, x0: NominalState) -> np.ndarray:
-    """The error state (24,) that takes ``x0`` to ``x`` (``inject(x0, difference(x, x0)) == x``)."""
+    """The error state (DIM,) that takes ``x0`` to ``x`` (``inject(x0, difference(x, x0)) == x``)."""
     dx = np.empty(DIM)
     dx[P_SL] = x.p_world_imu - x0.p_world_imu
     dx[V_SL] = x.v_world - x0.v_world
@@ -117,6 +129,7 @@ def difference(x: NominalState, x0: NominalState) -> np.ndarray:
     dx[BG_SL] = x.gyro_bias - x0.gyro_bias
     dx[BA_SL] = x.accel_bias - x0.accel_bias
     dx[KA_SL] = (x.accel_gain - x0.accel_gain).ravel()
+    dx[KG_SL] = (x.gyro_gain - x0.gyro_gain).ravel()
     return dx
 
 
@@ -137,8 +150,8 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "KA_SL", "DIM", "NominalState", "inject", "difference",
-           "reset_covariance", "exp_so3"]
+__all__ = ["P_SL", "V_SL", "TH_SL", "BG_SL", "BA_SL", "KA_SL", "KG_SL", "DIM", "NominalState", "inject",
+           "difference", "reset_covariance", "exp_so3"]
 
 
 def estimate_document(est) -> dict:

@@ -114,7 +114,11 @@ def to_odometry(est, T_body_cam: Pose, gyro_imu: np.ndarray | None) -> Odometry:
     R_bi = T_imu_body.R.T
     p_ib = T_imu_body.t
     R_bw = T_world_body.R.T
-    omega_imu = np.zeros(3) if gyro_imu is None else np.asarray(gyro_imu, float) - est.gyro_bias
+    omega_imu = np.zeros(3)
+    if gyro_imu is not None:
+        omega_imu = np.asarray(gyro_imu, float) - est.gyro_bias
+        if est.gyro_gain is not None:
+            omega_imu = omega_imu + est.gyro_gain @ omega_imu  # (I + G) (gyro - bg)
     # the body origin's velocity adds the lever arm's omega x r
     v_world = est.v_world + R_wi @ np.cross(omega_imu, p_ib)
     v_body = R_bw @ v_world

@@ -98,6 +98,7 @@ class Scenario:
     seed: int = 0
     with_quat: bool = False
     accel_gain_error: tuple | None = None  # M (3 x 3 nested): the reading is (I + M) f + bias
+    gyro_gain_error: tuple | None = None  # the same for the gyroscope: (I + M) omega + bias
 
 
 def make_events(sc: Scenario, camera: CameraCalibration | None = None, tagmap: TagMap | None = None,
@@ -113,11 +114,12 @@ def make_events(sc: Scenario, camera: CameraCalibration | None = None, tagmap: T
     traj = Trajectory(sc.motion_scale)
     bg, ba = np.array(sc.gyro_bias), np.array(sc.accel_bias)
     S = np.eye(3) + (np.array(sc.accel_gain_error, float) if sc.accel_gain_error is not None else 0.0)
+    S_g = np.eye(3) + (np.array(sc.gyro_gain_error, float) if sc.gyro_gain_error is not None else 0.0)
     dt = 1.0 / sc.imu_hz
     imu = []
     for k in range(int(sc.duration_s * sc.imu_hz) + 1):
         t = k * dt
-        gyro = traj.omega_imu(t) + bg + rng.normal(0, sc.gyro_noise / math.sqrt(dt), 3)
+        gyro = S_g @ traj.omega_imu(t) + bg + rng.normal(0, sc.gyro_noise / math.sqrt(dt), 3)
         acc = S @ traj.specific_force(t) + ba + rng.normal(0, sc.accel_noise / math.sqrt(dt), 3)
         q = None
         if sc.with_quat:

@@ -110,11 +110,12 @@ def test_propagation_jacobian_matches_finite_differences():
     x0 = NominalState(np.array([0.1, 0.2, 0.3]), np.array([0.3, -0.1, 0.2]), np.array([0.8, 0.2, -0.4, 0.4]) /
                       np.linalg.norm([0.8, 0.2, -0.4, 0.4]), np.array([0.01, -0.02, 0.005]),
                       np.array([0.05, 0.02, -0.03]),
-                      np.array([[0.01, -0.004, 0.006], [0.003, -0.012, 0.002], [-0.005, 0.007, 0.009]]))
+                      np.array([[0.01, -0.004, 0.006], [0.003, -0.012, 0.002], [-0.005, 0.007, 0.009]]),
+                      np.array([[-0.008, 0.005, 0.003], [0.004, 0.011, -0.006], [0.007, -0.002, -0.01]]))
     a, w, dt = np.array([0.5, -0.3, 9.9]), np.array([0.3, -0.5, 0.8]), 0.01
     tiny = ImuNoise(accel_noise_density=1e-30, gyro_noise_density=1e-30, accel_bias_random_walk=1e-30,
                     gyro_bias_random_walk=1e-30, gyro_scale_noise=0.0, accel_scale_noise=0.0,
-                    accel_turn_walk=0.0, accel_gain_random_walk=0.0)
+                    accel_turn_walk=0.0, accel_gain_random_walk=0.0, gyro_gain_random_walk=0.0)
     # P = e_i e_i^T * eps^2 would need F; instead read F out of propagating P = I (noise ~ 0).
     _, F_FFt = propagate(x0, np.eye(DIM), a, w, dt, tiny)
     xn, _ = propagate(x0, np.zeros((DIM, DIM)), a, w, dt, tiny)

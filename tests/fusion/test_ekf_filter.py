@@ -264,10 +264,11 @@ def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
     sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=4, accel_gain_error=M,
                   motion_scale=1.5)
     events, _, cam, tm, ext = make_events(sc)
-    off = FilterOptions(pixel_sigma_px=0.5)
-    off = replace(off, noise=replace(off.noise, accel_gain_prior=0.0))
+    on = FilterOptions(pixel_sigma_px=0.5)
+    on = replace(on, noise=replace(on.noise, gyro_gain_prior=0.0))  # these states alone
+    off = replace(on, noise=replace(on.noise, accel_gain_prior=0.0))
     runs = {}
-    for name, opts in (("gains", FilterOptions(pixel_sigma_px=0.5)), ("no gains", off)):
+    for name, opts in (("gains", on), ("no gains", off)):
         f = PoseFilter(cam, tm, ext, opts)
         res = run_filter(f, events)
         runs[name] = (_errors(res, mask=lambda t: 18e9 <= t < 22e9), _errors(res, 1.0), f.estimate())
@@ -276,3 +277,26 @@ def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
     assert out_on[1] < 0.7 * out_off[1], (out_on, out_off)
     assert 0.3 < whole_on[3] < 6.0  # position NEES
     assert np.abs(est.accel_gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
+
+
+def test_gyroscope_gain_states_follow_scale_and_cross_axis_errors():
+    """The gyroscope's ~1 % scale-factor and cross-axis errors tilt the attitude by a fraction of
+    every turn, and a tilt turns gravity into acceleration while coasting. With its gain states the
+    filter learns them while tags are in view and coasts through an outage with a smaller error than
+    without them, and stays consistent."""
+    M = ((0.012, -0.01, 0.008), (0.009, -0.014, 0.01), (-0.011, 0.006, 0.013))
+    sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=5, gyro_gain_error=M, motion_scale=1.5)
+    events, _, cam, tm, ext = make_events(sc)
+    on = FilterOptions(pixel_sigma_px=0.5)
+    on = replace(on, noise=replace(on.noise, accel_gain_prior=0.0))  # these states alone
+    off = replace(on, noise=replace(on.noise, gyro_gain_prior=0.0))
+    runs = {}
+    for name, opts in (("gains", on), ("no gains", off)):
+        f = PoseFilter(cam, tm, ext, opts)
+        res = run_filter(f, events)
+        runs[name] = (_errors(res, mask=lambda t: 18e9 <= t < 22e9), _errors(res, 1.0), f.estimate())
+    (out_on, whole_on, est), (out_off, _, est_off) = runs["gains"], runs["no gains"]
+    assert np.all(est_off.gyro_gain == 0.0)  # a zero prior leaves the states inert
+    assert out_on[1] < 0.7 * out_off[1], (out_on, out_off)
+    assert 0.3 < whole_on[3] < 6.0  # position NEES
+    assert np.abs(est.gyro_gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
