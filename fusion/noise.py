@@ -76,12 +76,15 @@ class ImuNoise:
     accel_bias_prior: float = 0.05  # m/s^2
     gyro_bias_prior: float = 0.2 * _DEG  # rad/s
     gravity: float = _G  # m/s^2
-    gyro_scale_noise: float = 0.003  # (rad/s/sqrt(Hz)) / (rad/s)
+    # With the gain states the filter also learns G; the rate-proportional noise stays at 1 %: at
+    # 0.3 % the live stress bench (jittered IMU stamps, gaps) read NEES 5.5 with 6 % of frames
+    # beyond 3 sigma, at 1 % NEES 2.0 and 0.4 %.
+    gyro_scale_noise: float = 0.01  # (rad/s/sqrt(Hz)) / (rad/s)
     accel_scale_noise: float = 0.01  # (m/s^2/sqrt(Hz)) / (m/s^2)
     accel_turn_walk: float = 0.0  # (m/s^2 / sqrt(rad)) / (m/s^2)
     accel_gain_prior: float = 0.015
     accel_gain_random_walk: float = 1e-4  # 1/sqrt(s)
-    gyro_gain_prior: float = 0.015
+    gyro_gain_prior: float = 0.01
     gyro_gain_random_walk: float = 1e-4  # 1/sqrt(s)
 
     def __post_init__(self) -> None:
