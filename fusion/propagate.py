@@ -80,15 +80,15 @@ def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise
     h = 0.5 * dt
     c = h * dt  # 0.5 dt^2 (and -0.5 dt^2 is exactly -c)
     IG = _I3 + x.gyro_gain  # w = (I + G) (gyro - bg): d w / d bg = -(I + G)
-    SG = np.zeros((3, 9))  # d w / d vec(G), G row-major: the reading less the bias in each row
-    SG[0, 0:3] = SG[1, 3:6] = SG[2, 6:9] = s_f
+    s_g = np.array(s_f)  # d w / d vec(G) = kron(I, s_g^T): A @ that is (A[:, :, None] * s_g).reshape(3, 9)
     RA = R_mid @ skew(a_imu)
     RA_th = R @ skew(E_half @ a_imu)  # d(R_mid a)/d(dtheta) = -R_mid [a]x E_half^T = -R [E_half a]x
     RG = R_mid @ (_I3 + x.accel_gain)  # a = (I + K) (accel - b): d a / d b = -(I + K)
     RU = (R_mid[:, :, None] * u).reshape(3, 9)  # d(R_mid a) / d vec(K), K row-major (np.kron, 10x faster)
     # Rows p and v against the columns theta, bg, ba, K, G in one product each (the same numbers as
-    # block by block): p: -c RA_th, 0, -c RG, c RU, 0; v: -dt RA_th, c RA IG, -dt RG, dt RU, -c RA SG.
-    M = np.concatenate((RA_th, RA @ IG, RG, RU, RA @ SG), axis=1)
+    # block by block): p: -c RA_th, 0, -c RG, c RU, 0; v: -dt RA_th, c RA IG, -dt RG, dt RU, -c RA S
+    # with S = d w / d vec(G).
+    M = np.concatenate((RA_th, RA @ IG, RG, RU, (RA[:, :, None] * s_g).reshape(3, 9)), axis=1)
     F = _F_TEMPLATE.copy()
     F[0:6, 6:DIM] = (M[None] * _row_coefficients(dt, c)).reshape(6, DIM - 6)
     F[0:3, 9:12] = 0.0  # position does not see the gyro bias within a step
@@ -101,7 +101,7 @@ def covariance_step(x: NominalState, P: np.ndarray, kin: tuple, dt: float, noise
                   ((wz * h) * dt, -dt, (-wx * h) * dt),
                   ((-wy * h) * dt, (wx * h) * dt, -dt)))
     F[TH_SL, BG_SL] = J @ IG
-    F[TH_SL, KG_SL] = -J @ SG
+    F[TH_SL, KG_SL] = (J[:, :, None] * -s_g).reshape(3, 9)  # -J S
     P_new = F @ P @ F.T
     P_new = (P_new + P_new.T) * 0.5
     diag = P_new.ravel()[::DIM + 1]

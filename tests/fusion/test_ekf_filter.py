@@ -256,27 +256,35 @@ def test_a_fix_whose_tags_fit_no_one_pose_initialises_widened():
     assert not up.accepted and "reprojection 13.0 px" in up.reason
 
 
-def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
-    """A BNO055's ~1 % scale-factor and cross-axis errors act on gravity as a bias that moves with
-    every turn. With the gain states the filter learns them while tags are in view and coasts
-    through an outage with a smaller error than without them, and stays consistent."""
-    M = ((0.015, -0.01, 0.008), (0.006, -0.012, 0.01), (-0.009, 0.011, 0.014))
-    sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=4, accel_gain_error=M,
-                  motion_scale=1.5)
+def _check_gain_states(sensor: str, M: tuple, seed: int) -> None:
+    """A 24 s run with the ``sensor``'s (``accel`` or ``gyro``) sensitivity errors ``M`` and a 4 s
+    outage, once with that sensor's gain states alone and once with none: with them the outage's
+    worst error is under 0.7x, the whole run consistent and the states moved toward ``-M``."""
+    other = "gyro" if sensor == "accel" else "accel"
+    sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=seed, motion_scale=1.5,
+                  **{f"{sensor}_gain_error": M})
     events, _, cam, tm, ext = make_events(sc)
     on = FilterOptions(pixel_sigma_px=0.5)
-    on = replace(on, noise=replace(on.noise, gyro_gain_prior=0.0))  # these states alone
-    off = replace(on, noise=replace(on.noise, accel_gain_prior=0.0))
+    on = replace(on, noise=replace(on.noise, **{f"{other}_gain_prior": 0.0}))  # these states alone
+    off = replace(on, noise=replace(on.noise, **{f"{sensor}_gain_prior": 0.0}))
     runs = {}
     for name, opts in (("gains", on), ("no gains", off)):
         f = PoseFilter(cam, tm, ext, opts)
         res = run_filter(f, events)
         runs[name] = (_errors(res, mask=lambda t: 18e9 <= t < 22e9), _errors(res, 1.0), f.estimate())
     (out_on, whole_on, est), (out_off, _, est_off) = runs["gains"], runs["no gains"]
-    assert np.all(est_off.accel_gain == 0.0)  # a zero prior leaves the states inert
+    gain, gain_off = getattr(est, f"{sensor}_gain"), getattr(est_off, f"{sensor}_gain")
+    assert np.all(gain_off == 0.0)  # a zero prior leaves the states inert
     assert out_on[1] < 0.7 * out_off[1], (out_on, out_off)
     assert 0.3 < whole_on[3] < 6.0  # position NEES
-    assert np.abs(est.accel_gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
+    assert np.abs(gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
+
+
+def test_accelerometer_gain_states_follow_scale_and_cross_axis_errors():
+    """A BNO055's ~1 % scale-factor and cross-axis errors act on gravity as a bias that moves with
+    every turn. With the gain states the filter learns them while tags are in view and coasts
+    through an outage with a smaller error than without them, and stays consistent."""
+    _check_gain_states("accel", ((0.015, -0.01, 0.008), (0.006, -0.012, 0.01), (-0.009, 0.011, 0.014)), 4)
 
 
 def test_gyroscope_gain_states_follow_scale_and_cross_axis_errors():
@@ -284,19 +292,4 @@ def test_gyroscope_gain_states_follow_scale_and_cross_axis_errors():
     every turn, and a tilt turns gravity into acceleration while coasting. With its gain states the
     filter learns them while tags are in view and coasts through an outage with a smaller error than
     without them, and stays consistent."""
-    M = ((0.012, -0.01, 0.008), (0.009, -0.014, 0.01), (-0.011, 0.006, 0.013))
-    sc = Scenario(duration_s=24.0, outages=((18.0, 22.0),), seed=5, gyro_gain_error=M, motion_scale=1.5)
-    events, _, cam, tm, ext = make_events(sc)
-    on = FilterOptions(pixel_sigma_px=0.5)
-    on = replace(on, noise=replace(on.noise, accel_gain_prior=0.0))  # these states alone
-    off = replace(on, noise=replace(on.noise, gyro_gain_prior=0.0))
-    runs = {}
-    for name, opts in (("gains", on), ("no gains", off)):
-        f = PoseFilter(cam, tm, ext, opts)
-        res = run_filter(f, events)
-        runs[name] = (_errors(res, mask=lambda t: 18e9 <= t < 22e9), _errors(res, 1.0), f.estimate())
-    (out_on, whole_on, est), (out_off, _, est_off) = runs["gains"], runs["no gains"]
-    assert np.all(est_off.gyro_gain == 0.0)  # a zero prior leaves the states inert
-    assert out_on[1] < 0.7 * out_off[1], (out_on, out_off)
-    assert 0.3 < whole_on[3] < 6.0  # position NEES
-    assert np.abs(est.gyro_gain + np.array(M)).max() < np.abs(np.array(M)).max()  # moved toward -M
+    _check_gain_states("gyro", ((0.012, -0.01, 0.008), (0.009, -0.014, 0.01), (-0.011, 0.006, 0.013)), 5)
